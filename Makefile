@@ -1,0 +1,63 @@
+# ForceBand workspace. `make demo` and `make test` set everything up on a fresh Debian machine with
+# Python 3.11 (virtual environment, pinned requirements, forceband_msgs) and are safe to re-run.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+BUILD := build
+PYTHON_PACKAGES := forceband_driver bags forceband_emg2force forceband_retarget forceband_policy forceband_ur5
+MSG_SOURCES := $(wildcard forceband_msgs/msg/*.msg forceband_msgs/srv/*.srv) forceband_msgs/CMakeLists.txt forceband_msgs/package.xml
+SETUP_SOURCES := $(foreach p,$(PYTHON_PACKAGES),$(p)/setup.py $(p)/setup.cfg $(p)/package.xml)
+
+# The PyPI ROS wheels install into the venv prefix; forceband_msgs is installed there too.
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
+# DDS discovery stays on this machine.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: setup demo test bench clean
+
+setup: $(VENV)/.packages-stamp
+
+$(PY):
+	@echo "==> creating the virtual environment $(VENV)"
+	$(PYTHON) -m venv $(VENV)
+
+$(VENV)/.requirements-stamp: requirements.txt tools/fix_ros_cmake_exports.py | $(PY)
+	@echo "==> installing the pinned requirements (requirements.txt)"
+	@command -v cmake >/dev/null && command -v c++ >/dev/null || tools/install_system_packages.sh
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	@echo "==> pointing the ROS wheels' CMake exports at this environment"
+	$(PY) tools/fix_ros_cmake_exports.py
+	@touch $@
+
+$(VENV)/.msgs-stamp: $(VENV)/.requirements-stamp $(MSG_SOURCES)
+	@echo "==> building forceband_msgs into $(VENV)"
+	@mkdir -p $(BUILD)
+	flock $(BUILD)/.msgs.lock bash -c '\
+	  cmake -S forceband_msgs -B $(BUILD)/forceband_msgs -DCMAKE_INSTALL_PREFIX=$(CURDIR)/$(VENV) \
+	        -DPython3_EXECUTABLE=$(CURDIR)/$(PY) -DBUILD_TESTING=OFF >$(BUILD)/forceband_msgs.log && \
+	  cmake --build $(BUILD)/forceband_msgs -j2 >>$(BUILD)/forceband_msgs.log && \
+	  cmake --install $(BUILD)/forceband_msgs >>$(BUILD)/forceband_msgs.log' \
+	  || { tail -40 $(BUILD)/forceband_msgs.log; exit 1; }
+	@touch $@
+
+$(VENV)/.packages-stamp: $(VENV)/.msgs-stamp $(SETUP_SOURCES)
+	@echo "==> installing the ForceBand packages (editable) into $(VENV)"
+	@mkdir -p $(BUILD)
+	flock $(BUILD)/.packages.lock $(PY) -m pip install --quiet --disable-pip-version-check --no-deps \
+	  --no-build-isolation --config-settings editable_mode=compat $(addprefix -e ./,$(PYTHON_PACKAGES))
+	@touch $@
+
+test: setup
+	@echo "==> running the test suite"
+	$(PY) -m pytest
+
+demo: setup
+	$(VENV)/bin/forceband demo
+
+bench: setup
+	$(PY) test/bench/run_all.py
+
+clean:
+	rm -rf $(BUILD) install log $(VENV)

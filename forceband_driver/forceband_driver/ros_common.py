@@ -1,0 +1,82 @@
+"""ROS plumbing every node shell shares: stream QoS, /diagnostics, config lookup and the spin loop."""
+import pathlib
+import sys
+from importlib import resources
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from forceband_driver.schema import TOPIC_DIAGNOSTICS
+
+STREAM_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=2000,
+)
+"""Sensor streams: reliable so a recorder on the same machine never loses a block; 2000 messages
+(8 s of per-sample IMU, far more of EMG blocks) absorb a subscriber that stalls for seconds."""
+
+DIAGNOSTIC_LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
+                     "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
+
+
+class DiagnosticsPublisher:
+    """Publishes diagnostic_msgs/DiagnosticArray the way diagnostic_updater would (one status per concern)."""
+
+    def __init__(self, node, hardware_id: str):
+        self._node = node
+        self._hardware_id = hardware_id
+        self._publisher = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+
+    def publish(self, statuses):
+        """statuses: iterable of (name, level in DIAGNOSTIC_LEVELS, message, {key: value})."""
+        array = DiagnosticArray()
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        for name, level, message, values in statuses:
+            array.status.append(DiagnosticStatus(
+                level=DIAGNOSTIC_LEVELS[level],
+                name=f"{self._node.get_name()}: {name}",
+                message=message,
+                hardware_id=self._hardware_id,
+                values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()],
+            ))
+        self._publisher.publish(array)
+
+
+def config_file(package: str, node_name: str) -> pathlib.Path:
+    """The node's default parameter YAML: <share>/<package>/config/<node>.yaml once installed by
+    colcon, the source tree's <package>/config/<node>.yaml in a development checkout."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        installed = pathlib.Path(get_package_share_directory(package)) / "config" / f"{node_name}.yaml"
+        if installed.is_file():
+            return installed
+    except (LookupError, OSError, ValueError):
+        pass
+    source_tree = pathlib.Path(str(resources.files(package))).parent / "config" / f"{node_name}.yaml"
+    if not source_tree.is_file():
+        raise FileNotFoundError(f"no parameter file for {package}/{node_name}: looked for {source_tree}")
+    return source_tree
+
+
+def spin(node_factory, args=None) -> int:
+    """Run one node until Ctrl-C or shutdown; a MultiThreadedExecutor so device threads and
+    callbacks never starve each other. Returns a process exit code."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = node_factory()
+        executor = MultiThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

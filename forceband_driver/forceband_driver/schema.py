@@ -1,0 +1,31 @@
+"""The facts every ForceBand package shares. Nothing else in the tree restates these numbers or names."""
+
+SAMPLE_RATE_HZ = 250.0
+"""Cyton, IMU and fingertip sensors all sample at 250 Hz (paper section 3)."""
+
+ANATOMICAL_CHANNELS = ("EPB", "ED", "EPL", "EI", "FDP", "FDS", "FCR", "FPL")
+"""The muscle-aware 8-channel layout of paper appendix A, in Cyton channel order 1..8."""
+
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+"""Column order of every per-finger force array and of FingerForces.force rows."""
+
+IMU_CHANNELS = (
+    "accel_x", "accel_y", "accel_z",
+    "gyro_x", "gyro_y", "gyro_z",
+    "quat_w", "quat_x", "quat_y", "quat_z",
+)
+"""The paper's D = 10 IMU dimensions in its order: acceleration (m/s^2), angular rate (rad/s), orientation."""
+
+WINDOW_SECONDS = 5.0
+WINDOW_SAMPLES = int(WINDOW_SECONDS * SAMPLE_RATE_HZ)
+"""EMG2Force sees 5-s windows: N = 1250 samples at 250 Hz."""
+
+CONTACT_THRESHOLD_N = 0.8
+"""A finger is in contact when its force exceeds 0.8 N (paper section 5.2, binary contact detection)."""
+
+TOPIC_EMG = "/forceband/emg"
+TOPIC_IMU = "/forceband/imu"
+TOPIC_FINGERTIP_FORCE = "/forceband/fingertip_force"
+TOPIC_FINGER_FORCES_ESTIMATED = "/forceband/finger_forces"
+TOPIC_CAMERA = "/camera/image/compressed"
+TOPIC_DIAGNOSTICS = "/diagnostics"

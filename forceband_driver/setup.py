@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "forceband_driver"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={"": ["*.msg", "*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="ForceBand maintainers",
+    maintainer_email="maintainers@forceband.dev",
+    description="Cyton sEMG, IMU and fingertip-force drivers, their emulators and the synthetic subject that drives them.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "forceband = forceband_driver.forceband_cli:main",
+        ],
+        "forceband.commands": [
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""EMG2Force: per-finger force from wrist sEMG and IMU; training, calibration, evaluation, live estimation, bag labeling."""

@@ -1,0 +1,1 @@
+"""Retargeting of human hand keypoints and object poses to gripper pose, aperture and spatial-relation tokens."""

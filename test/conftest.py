@@ -1,0 +1,62 @@
+"""Suite-wide isolation: each pytest process gets its own DDS domain on loopback, so concurrent
+runs on one machine never see each other's topics."""
+import os
+
+os.environ["ROS_DOMAIN_ID"] = str(10 + os.getpid() % 90)
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import threading
+
+import pytest
+
+
+class RosGraph:
+    """Real rclpy nodes spinning in a background executor for the duration of one test."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = MultiThreadedExecutor(context=self.context)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+        self._nodes = []
+
+    def add(self, node):
+        self._nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str):
+        import rclpy
+
+        return self.add(rclpy.create_node(name, context=self.context))
+
+    def wait_for(self, predicate, timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(poll_s)
+        return predicate()
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=2.0)
+        for node in self._nodes:
+            node.destroy_node()
+        self.context.try_shutdown()
+        self._thread.join(timeout=2.0)
+
+
+@pytest.fixture
+def ros_graph():
+    """Nodes added with ros_graph.add(node) / ros_graph.node(name) spin until the test ends.
+    Create nodes with context=ros_graph.context."""
+    graph = RosGraph()
+    yield graph
+    graph.close()
