@@ -23,8 +23,13 @@ setup(
     entry_points={
         "console_scripts": [
             "forceband = forceband_driver.forceband_cli:main",
+            "cyton_node = forceband_driver.nodes.cyton_node:main",
+            "imu_node = forceband_driver.nodes.imu_node:main",
+            "fingertip_force_node = forceband_driver.nodes.fingertip_force_node:main",
+            "camera_node = forceband_driver.nodes.camera_node:main",
         ],
         "forceband.commands": [
+            "driver = forceband_driver.commands:register",
         ],
     },
 )

@@ -1,0 +1,5 @@
+"""The driver subcommands of the `forceband` CLI."""
+
+
+def register(subparsers):
+    """Adds the driver subcommands."""
