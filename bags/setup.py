@@ -22,8 +22,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "recorder = forceband_bags.nodes.recorder_node:main",
+            "replay = forceband_bags.nodes.replay_node:main",
         ],
         "forceband.commands": [
+            "bags = forceband_bags.commands:register",
         ],
     },
 )

@@ -22,8 +22,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "emg2force_node = forceband_emg2force.nodes.emg2force_node:main",
         ],
         "forceband.commands": [
+            "emg2force = forceband_emg2force.commands:register",
         ],
     },
 )

@@ -22,8 +22,14 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "arm_node = forceband_ur5.nodes.arm_node:main",
+            "gripper_node = forceband_ur5.nodes.gripper_node:main",
+            "tip_force_node = forceband_ur5.nodes.tip_force_node:main",
+            "force_controller_node = forceband_ur5.nodes.force_controller_node:main",
+            "plan_player_node = forceband_ur5.nodes.plan_player_node:main",
         ],
         "forceband.commands": [
+            "ur5 = forceband_ur5.commands:register",
         ],
     },
 )

@@ -29,3 +29,11 @@ TOPIC_FINGERTIP_FORCE = "/forceband/fingertip_force"
 TOPIC_FINGER_FORCES_ESTIMATED = "/forceband/finger_forces"
 TOPIC_CAMERA = "/camera/image/compressed"
 TOPIC_DIAGNOSTICS = "/diagnostics"
+
+EVEN_CHANNELS = tuple(f"EVEN{i}" for i in range(1, 9))
+"""The baseline layout of paper section 5.1: eight electrodes evenly spaced around the wrist, Cyton order 1..8."""
+
+TOPIC_EE_ACTION = "/forceband/ee_action"
+"""forceband_msgs/EndEffectorAction: the policy's a_t = [p; r6D; g; f] for the arm and the force controller."""
+TOPIC_FORCE_CONTROLLER_STATE = "/forceband/force_controller/state"
+"""forceband_msgs/ForceControllerState: its policy_paused field is the policy-pause handshake."""

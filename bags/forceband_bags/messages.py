@@ -1,0 +1,202 @@
+"""How ForceBand samples become messages and back: the CDR layouts of the stream topics.
+
+The drivers publish rclpy messages; this module writes and reads the same bytes without ROS, for
+simulated datasets (writer side) and for the dataset reader (reader side). sensor_msgs/Imu arrives at
+250 messages/s, so it has a vectorised numpy path in both directions; everything else goes through the
+rosbags typestore. The fast path is checked against the typestore in the tests.
+"""
+import numpy as np
+
+from forceband_bags.typestore import (COMPRESSED_IMAGE_TYPE, EMG_TYPE, FINGER_FORCES_TYPE, IMU_TYPE,
+                                      forceband_typestore)
+
+CDR_LE_HEADER = b"\x00\x01\x00\x00"
+_IMU_DOUBLES = 37
+"""Imu after its header: orientation xyzw 4, covariance 9, angular_velocity 3, cov 9, linear_acceleration 3, cov 9."""
+_ORIENTATION, _GYRO, _ACCEL = slice(0, 4), slice(13, 16), slice(25, 28)
+
+
+def split_stamp(stamp_ns):
+    """builtin_interfaces/Time (sec, nanosec) of an integer nanosecond stamp."""
+    stamp_ns = int(stamp_ns)
+    return stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+
+
+def _header(stamp_ns, frame_id):
+    types = forceband_typestore().types
+    sec, nanosec = split_stamp(stamp_ns)
+    return types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                                        frame_id=frame_id)
+
+
+def encode_emg_block(stamp_ns, first_sample_index, channel_names, samples, sample_rate, frame_id="") -> bytes:
+    """forceband_msgs/EmgSamples: samples (n, C) microvolts, row-major."""
+    store = forceband_typestore()
+    samples = np.ascontiguousarray(samples, dtype=np.float32)
+    message = store.types[EMG_TYPE](
+        header=_header(stamp_ns, frame_id), sample_rate=float(sample_rate), first_sample_index=int(first_sample_index),
+        channel_names=list(channel_names), num_samples=samples.shape[0], data=samples.reshape(-1))
+    return bytes(store.serialize_cdr(message, EMG_TYPE))
+
+
+def encode_force_block(stamp_ns, first_sample_index, forces, sample_rate, frame_id="") -> bytes:
+    """forceband_msgs/FingerForces: forces (n, 5) newtons in FINGERS order, row-major."""
+    store = forceband_typestore()
+    forces = np.ascontiguousarray(forces, dtype=np.float32)
+    message = store.types[FINGER_FORCES_TYPE](
+        header=_header(stamp_ns, frame_id), sample_rate=float(sample_rate), first_sample_index=int(first_sample_index),
+        num_samples=forces.shape[0], force=forces.reshape(-1))
+    return bytes(store.serialize_cdr(message, FINGER_FORCES_TYPE))
+
+
+def encode_jpeg(stamp_ns, jpeg: bytes, frame_id="") -> bytes:
+    """sensor_msgs/CompressedImage with format "jpeg"."""
+    store = forceband_typestore()
+    message = store.types[COMPRESSED_IMAGE_TYPE](header=_header(stamp_ns, frame_id), format="jpeg",
+                                                 data=np.frombuffer(jpeg, dtype=np.uint8))
+    return bytes(store.serialize_cdr(message, COMPRESSED_IMAGE_TYPE))
+
+
+def _imu_doubles_offset(frame_id_length: int) -> int:
+    """Byte offset (from the start of the serialized message) of Imu.orientation.x: the header's
+    string (4-byte length + bytes + NUL) is followed by 8-aligned float64s, alignment counted after
+    the 4-byte encapsulation header."""
+    after_string = 12 + frame_id_length + 1
+    return 4 + (after_string + 7) // 8 * 8
+
+
+def encode_imu_samples(stamps_ns, accel, gyro, quat_wxyz, frame_id="imu_link") -> list:
+    """One sensor_msgs/Imu per sample, vectorised: stamps (n,), accel/gyro (n, 3), quat (n, 4) wxyz.
+    Covariances stay zero ("unknown"), as imu_node publishes them."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    count = stamps.shape[0]
+    frame = frame_id.encode()
+    offset = _imu_doubles_offset(len(frame))
+    prefix = np.zeros((count, offset), dtype=np.uint8)
+    prefix[:, 0:4] = np.frombuffer(CDR_LE_HEADER, dtype=np.uint8)
+    prefix[:, 4:8] = (stamps // 1_000_000_000).astype("<i4").view(np.uint8).reshape(count, 4)
+    prefix[:, 8:12] = (stamps % 1_000_000_000).astype("<u4").view(np.uint8).reshape(count, 4)
+    prefix[:, 12:16] = np.frombuffer(np.uint32(len(frame) + 1).astype("<u4").tobytes(), dtype=np.uint8)
+    prefix[:, 16:16 + len(frame)] = np.frombuffer(frame, dtype=np.uint8)
+    doubles = np.zeros((count, _IMU_DOUBLES), dtype="<f8")
+    quat = np.asarray(quat_wxyz, dtype=np.float64)
+    doubles[:, 0:3] = quat[:, 1:4]
+    doubles[:, 3] = quat[:, 0]
+    doubles[:, _GYRO] = gyro
+    doubles[:, _ACCEL] = accel
+    rows = np.concatenate([prefix, doubles.view(np.uint8)], axis=1)
+    return [row.tobytes() for row in rows]
+
+
+def header_stamps_ns(raw_messages) -> np.ndarray:
+    """header.stamp of messages that start with std_msgs/Header (all our stream types), as int64 ns."""
+    stamps = np.empty(len(raw_messages), dtype=np.int64)
+    for position, raw in enumerate(raw_messages):
+        head = np.frombuffer(raw, dtype=np.uint8, count=12)
+        if head[1] == 1:
+            sec = int(head[4:8].view("<i4")[0])
+            nanosec = int(head[8:12].view("<u4")[0])
+        else:
+            sec = int(head[4:8].view(">i4")[0])
+            nanosec = int(head[8:12].view(">u4")[0])
+        stamps[position] = sec * 1_000_000_000 + nanosec
+    return stamps
+
+
+def decode_imu_samples(raw_messages):
+    """(stamps_ns (n,), values (n, 10) float32 in IMU_CHANNELS order: accel 3, gyro 3, quat wxyz 4)."""
+    count = len(raw_messages)
+    if count == 0:
+        return np.empty(0, dtype=np.int64), np.empty((0, 10), dtype=np.float32)
+    size = len(raw_messages[0])
+    uniform = all(len(raw) == size for raw in raw_messages)
+    if uniform:
+        table = np.frombuffer(b"".join(raw_messages), dtype=np.uint8).reshape(count, size)
+        little_endian = bool((table[:, 1] == 1).all())
+        name_lengths = table[:, 12:16].copy().view("<u4")[:, 0]
+        if little_endian and (name_lengths == name_lengths[0]).all() and name_lengths[0] > 0:
+            offset = _imu_doubles_offset(int(name_lengths[0]) - 1)
+            if offset + _IMU_DOUBLES * 8 == size:
+                doubles = table[:, offset:].copy().view("<f8")
+                seconds = table[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+                nanos = table[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+                values = np.concatenate([doubles[:, _ACCEL], doubles[:, _GYRO], doubles[:, 3:4],
+                                         doubles[:, 0:3]], axis=1).astype(np.float32)
+                return seconds * 1_000_000_000 + nanos, values
+    return _decode_imu_slow(raw_messages)
+
+
+def _decode_imu_slow(raw_messages):
+    """Any CDR flavour (big-endian, varying frame ids): through the typestore, one message at a time."""
+    store = forceband_typestore()
+    stamps = np.empty(len(raw_messages), dtype=np.int64)
+    values = np.empty((len(raw_messages), 10), dtype=np.float32)
+    for position, raw in enumerate(raw_messages):
+        message = store.deserialize_cdr(raw, IMU_TYPE)
+        stamp = message.header.stamp
+        stamps[position] = stamp.sec * 1_000_000_000 + stamp.nanosec
+        a, g, q = message.linear_acceleration, message.angular_velocity, message.orientation
+        values[position] = (a.x, a.y, a.z, g.x, g.y, g.z, q.w, q.x, q.y, q.z)
+    return stamps, values
+
+
+def _align(position: int, alignment: int) -> int:
+    return (position + alignment - 1) // alignment * alignment
+
+
+def decode_blocks(raw_messages, msgtype: str):
+    """Many EmgSamples/FingerForces at once -> list of (stamp_ns, first_sample_index, sample_rate,
+    samples (n, D), channel_names or None). Messages of one topic normally share their length, frame id
+    and channel names; such a group is sliced with numpy after checking its first message against the
+    typestore, anything else is decoded one by one."""
+    groups = {}
+    for position, raw in enumerate(raw_messages):
+        groups.setdefault(len(raw), []).append(position)
+    decoded = [None] * len(raw_messages)
+    for size, positions in groups.items():
+        group = [raw_messages[p] for p in positions]
+        fast = _decode_block_group(group, size, msgtype) if len(group) > 1 else None
+        for position, value in zip(positions, fast or (decode_block(r, msgtype) for r in group)):
+            decoded[position] = value
+    return decoded
+
+
+def _decode_block_group(group, size, msgtype):
+    reference = decode_block(group[0], msgtype)
+    width = len(reference[4]) if msgtype == EMG_TYPE else reference[3].shape[1]
+    table = np.frombuffer(b"".join(group), dtype=np.uint8).reshape(len(group), size)
+    if not (table[:, 1] == 1).all():
+        return None
+    string_length = int(table[0, 12:16].view("<u4")[0])
+    sample_rate_at = 4 + _align(12 + string_length, 4)
+    index_at = 4 + _align(sample_rate_at - 4 + 4, 8)
+    count = reference[3].shape[0]
+    data_at = size - 4 * count * width
+    static = [slice(12, index_at), slice(index_at + 8, data_at)]
+    if data_at <= index_at + 8 or any((table[:, part] != table[0, part]).any() for part in static):
+        return None
+    seconds = table[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nanos = table[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    stamps = seconds * 1_000_000_000 + nanos
+    firsts = table[:, index_at:index_at + 8].copy().view("<u8")[:, 0]
+    samples = table[:, data_at:].copy().view("<f4").reshape(len(group), count, width)
+    if int(firsts[0]) != reference[1] or int(stamps[0]) != reference[0] or not np.array_equal(
+            samples[0], reference[3], equal_nan=True):
+        return None
+    rate, names = reference[2], reference[4]
+    return [(int(stamps[k]), int(firsts[k]), rate, samples[k], names) for k in range(len(group))]
+
+
+def decode_block(raw: bytes, msgtype: str):
+    """(stamp_ns, first_sample_index, sample_rate, samples (n, D) float32, channel_names or None)."""
+    store = forceband_typestore()
+    message = store.deserialize_cdr(raw, msgtype)
+    stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+    n = int(message.num_samples)
+    if msgtype == EMG_TYPE:
+        names = tuple(message.channel_names)
+        samples = np.asarray(message.data, dtype=np.float32).reshape(n, len(names))
+    else:
+        names = None
+        samples = np.asarray(message.force, dtype=np.float32).reshape(n, -1)
+    return stamp, int(message.first_sample_index), float(message.sample_rate), samples, names

@@ -1,0 +1,80 @@
+"""ROS shell of replay: publishes a bag's topics (raw CDR, original types) with their recorded timing,
+so every downstream node runs on a recorded session exactly as on the band."""
+import sys
+import threading
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from forceband_bags.replay import BagPlayback, ReplayError
+from forceband_bags.ros_types import message_class
+from forceband_bags.session import SESSION_TOPIC
+from forceband_driver.ros_common import STREAM_QOS, config_file, spin
+
+NODE_NAME = "replay"
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""The session description is state, not a stream: late subscribers still get it."""
+
+
+class ReplayNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        describe = lambda text: ParameterDescriptor(description=text)  # noqa: E731
+        self.declare_parameter("bag", "", describe("rosbag2 directory to replay"))
+        self.declare_parameter("rate", 1.0, describe("playback speed; 2.0 = twice real time"))
+        self.declare_parameter("topics", [""], describe("topics to replay; empty: all"))
+        self.declare_parameter("loop", False, describe("start over at the end"))
+        self.declare_parameter("start_delay_s", 0.5, describe("wait for subscribers to connect before playing"))
+        self.declare_parameter("exit_when_done", True, describe("shut down after the last message"))
+        value = lambda name: self.get_parameter(name).value  # noqa: E731
+        if not value("bag"):
+            raise ReplayError("parameter bag is empty: pass the rosbag2 directory to replay")
+        self.playback = BagPlayback(value("bag"), rate=value("rate"), topics=[t for t in value("topics") if t],
+                                    loop=value("loop"))
+        self._publishers_by_topic = {}
+        for topic, msgtype in self.playback.topics.items():
+            try:
+                qos = LATCHED_QOS if topic == SESSION_TOPIC else STREAM_QOS
+                self._publishers_by_topic[topic] = self.create_publisher(message_class(msgtype), topic, qos)
+            except LookupError as error:
+                self.get_logger().warn(f"not replaying {topic}: {error}")
+        self.published = 0
+        self.finished = threading.Event()
+        self._stop = threading.Event()
+        self._start_delay = value("start_delay_s")
+        self._exit_when_done = value("exit_when_done")
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _publish(self, topic, data):
+        publisher = self._publishers_by_topic.get(topic)
+        if publisher is not None:
+            publisher.publish(data)
+
+    def _run(self):
+        if self._stop.wait(self._start_delay):
+            return
+        self.get_logger().info(f"replaying {self.playback.path} at {self.playback.rate}x: "
+                               f"{', '.join(self._publishers_by_topic)}")
+        self.published = self.playback.play(self._publish, self._stop)
+        self.get_logger().info(f"replayed {self.published} messages")
+        self.finished.set()
+        if self._exit_when_done and not self._stop.is_set():
+            self.context.try_shutdown()
+
+    def destroy_node(self):
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    argv = list(sys.argv if args is None else args)
+    if "--ros-args" not in argv:
+        argv += ["--ros-args", "--params-file", str(config_file("forceband_bags", NODE_NAME))]
+    try:
+        return spin(ReplayNode, args=argv)
+    except ReplayError as error:
+        print(f"replay: {error}", file=sys.stderr)
+        return 1

@@ -1,0 +1,130 @@
+"""Device sample index -> host time, shared by the Cyton, IMU and fingertip-force drivers.
+
+Each device samples on its own crystal; the host only sees when bytes *arrive*. Arrival time is
+sample time plus a transport delay that is never negative and is usually close to its minimum
+(USB/pty latency), with occasional long stalls (scheduler, full buffers). So the lower envelope of
+`arrival_time - index * period` is the device-to-host offset, and its slope over tens of seconds
+is the crystal drift. `SampleClock` keeps the minimum residual per one-second bin over a sliding
+window and fits a line through those minima: every sample is then stamped at
+`offset + index * period * (1 + drift)` in host time (ns, the ROS system clock), which puts the
+three devices on one time base to well within a sample period, whatever their read jitter.
+"""
+import collections
+
+import numpy as np
+
+NS_PER_S = 1_000_000_000
+
+
+class SampleClock:
+    """Maps a device's continuous sample index to host time from (index, arrival time) pairs."""
+
+    def __init__(self, sample_rate: float, window_s: float = 30.0, bin_s: float = 1.0):
+        self.sample_rate = float(sample_rate)
+        self._period_ns = NS_PER_S / self.sample_rate
+        self._bin_samples = max(1, int(round(bin_s * self.sample_rate)))
+        self._bins = collections.OrderedDict()      # bin number -> (index, residual_ns) at the bin minimum
+        self._max_bins = max(2, int(window_s / bin_s))
+        self._offset_ns = None
+        self._drift = 0.0
+        self._anchor_index = 0
+        self.delay_ns = 0
+
+    def reset(self):
+        """Forget the estimate (the device restarted its clock, e.g. after an unplug)."""
+        self._bins.clear()
+        self._offset_ns = None
+        self._drift = 0.0
+        self.delay_ns = 0
+
+    @property
+    def ready(self) -> bool:
+        return self._offset_ns is not None
+
+    def observe(self, last_index: int, arrival_ns: int):
+        """Sample `last_index` had fully arrived by host time `arrival_ns`."""
+        residual = arrival_ns - last_index * self._period_ns
+        bin_number = last_index // self._bin_samples
+        best = self._bins.get(bin_number)
+        if best is None or residual < best[1]:
+            self._bins[bin_number] = (last_index, residual)
+        while len(self._bins) > self._max_bins:
+            self._bins.popitem(last=False)
+        self._refit()
+        self.delay_ns = arrival_ns - self.stamp_ns(last_index)
+
+    def _refit(self):
+        indices = np.fromiter((b[0] for b in self._bins.values()), dtype=np.float64)
+        residuals = np.fromiter((b[1] for b in self._bins.values()), dtype=np.float64)
+        self._anchor_index = int(indices[-1])
+        if len(indices) >= 4 and indices[-1] > indices[0]:
+            slope, intercept = np.polyfit(indices - self._anchor_index, residuals, 1)
+            self._drift = slope / self._period_ns
+            self._offset_ns = intercept
+        else:
+            self._drift = 0.0
+            self._offset_ns = residuals.min()
+
+    def stamp_ns(self, index: int) -> int:
+        """Host time (ns) at which sample `index` was taken."""
+        if self._offset_ns is None:
+            raise RuntimeError("SampleClock.stamp_ns called before any observation")
+        relative = index - self._anchor_index
+        return int(round(self._offset_ns + relative * self._period_ns * (1.0 + self._drift)
+                         + self._anchor_index * self._period_ns))
+
+    @property
+    def delay_ms(self) -> float:
+        """How long after its estimated sampling time the newest sample reached the host (ms)."""
+        return self.delay_ns / 1e6
+
+    @property
+    def drift_ppm(self) -> float:
+        return self._drift * 1e6
+
+
+class SampleIndexer:
+    """Turns a wrapping device counter into a continuous sample index and counts lost samples.
+
+    Within a connection the counter (modulo `modulus`) gives the gap exactly. After a reconnect
+    the device may have restarted its counter, so the host-clock time since the last sample,
+    divided by the sample period, says how many samples the gap was; the index continues from
+    there, so `first_sample_index` downstream accounts the unplugged time.
+    """
+
+    def __init__(self, sample_rate: float, modulus: int):
+        self.sample_rate = float(sample_rate)
+        self.modulus = int(modulus)
+        self.next_index = 0
+        self.dropped = 0
+        self._last_counter = None
+        self._resume_after_ns = None     # host time of the last sample before a reconnect
+        self._started = False
+
+    def reconnected(self, last_sample_ns):
+        """The link was re-established; the counter may have restarted. last_sample_ns: host
+        stamp of the last sample before the outage (None if none was ever received)."""
+        self._last_counter = None
+        self._resume_after_ns = last_sample_ns
+
+    def index_of(self, counter: int, arrival_ns: int) -> int:
+        """Continuous index of the sample carrying `counter`, received at `arrival_ns`."""
+        counter %= self.modulus
+        if self._last_counter is None:
+            if self._started and self._resume_after_ns is not None:
+                elapsed = (arrival_ns - self._resume_after_ns) * self.sample_rate / NS_PER_S
+                missed = max(0, int(round(elapsed)) - 1)
+                index = self.next_index + missed
+                self.dropped += missed
+            else:
+                index = self.next_index
+            self._started = True
+        else:
+            step = (counter - self._last_counter) % self.modulus
+            if step == 0:
+                step = self.modulus         # a full wrap: the counter cannot repeat within a stream
+            self.dropped += step - 1
+            index = self.next_index + step - 1
+        self._last_counter = counter
+        self.next_index = index + 1
+        return index

@@ -1,0 +1,1 @@
+"""OpenBCI Cyton (ADS1299) serial protocol and session."""

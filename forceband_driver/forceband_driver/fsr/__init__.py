@@ -1,0 +1,1 @@
+"""Thin-film fingertip FSRs (five, FINGERS order) read by the ForceBand microcontroller."""

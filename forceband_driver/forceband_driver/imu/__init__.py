@@ -1,0 +1,1 @@
+"""The wrist IMU: accel + gyro from the ForceBand microcontroller, orientation fused on the host."""

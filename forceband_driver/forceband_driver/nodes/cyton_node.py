@@ -1,0 +1,99 @@
+"""cyton_node: OpenBCI Cyton (8 ch, or 16 with Daisy) -> forceband_msgs/EmgSamples on /forceband/emg.
+Raw microvolts, no filtering. Parameters: config/cyton_node.yaml."""
+import array
+import sys
+
+import numpy as np
+from forceband_msgs.msg import EmgSamples
+
+from forceband_driver.cyton import protocol
+from forceband_driver.cyton.session import CytonSession
+from forceband_driver.nodes.driver_node import DriverNode, main_for
+from forceband_driver.ros_common import STREAM_QOS
+from forceband_driver.schema import ANATOMICAL_CHANNELS, TOPIC_EMG
+from forceband_driver.stream import BlockAssembler
+
+DAISY_DEFAULT_NAMES = ANATOMICAL_CHANNELS + tuple(f"CH{n}" for n in range(9, 17))
+
+
+class CytonNode(DriverNode):
+    default_name = "cyton_node"
+    device_name = "Cyton"
+
+    def __init__(self, **kwargs):
+        super().__init__(self.default_name, **kwargs)
+
+    def declare_device_parameters(self):
+        self._describe("gain", protocol.DEFAULT_GAIN, f"ADS1299 gain, one of {sorted(protocol.GAIN_CODES)}")
+        self._describe("daisy", False, "Daisy module fitted: 16 channels at 125 Hz")
+        self._describe("channel_names", [""], "names of channels 1..8 (1..16 with daisy); [''] = the "
+                       "anatomical layout (and CH9..CH16)")
+        self._describe("block_size", 10, "samples per EmgSamples message")
+
+    def channel_names(self):
+        names = [name for name in self.param("channel_names") if name]
+        if names:
+            return names
+        return list(DAISY_DEFAULT_NAMES if self.param("daisy") else ANATOMICAL_CHANNELS)
+
+    def check_parameter(self, name, value):
+        if name == "gain" and value not in protocol.GAIN_CODES:
+            return f"gain must be one of {sorted(protocol.GAIN_CODES)}"
+        if name == "block_size" and not 1 <= value <= 1000:
+            return "block_size must be 1..1000 samples"
+        if name in ("channel_names", "daisy"):
+            names = [n for n in (value if name == "channel_names" else self.param("channel_names")) if n]
+            daisy = value if name == "daisy" else self.param("daisy")
+            expected = 16 if daisy else 8
+            if names and len(names) != expected:
+                return f"channel_names has {len(names)} names but the board has {expected} channels (daisy={daisy})"
+        return super().check_parameter(name, value)
+
+    def make_session(self, on_runs):
+        return CytonSession(self.param("gain"), self.param("daisy"), on_runs)
+
+    def make_publishers(self):
+        self._names = self.channel_names()
+        self._assembler = BlockAssembler(self.param("block_size"), self.session.sample_rate)
+        self._publisher = self.create_lifecycle_publisher(EmgSamples, TOPIC_EMG, STREAM_QOS)
+
+    def destroy_publishers(self):
+        self.destroy_lifecycle_publisher(self._publisher)
+
+    def publish_runs(self, runs):
+        for run in runs:
+            for block in self._assembler.add(run):
+                message = EmgSamples()
+                message.header.stamp.sec, message.header.stamp.nanosec = divmod(block.first_stamp_ns, 1_000_000_000)
+                message.header.frame_id = "forceband_emg"
+                message.sample_rate = float(self.session.sample_rate)
+                message.first_sample_index = block.first_index
+                message.channel_names = self._names
+                message.num_samples = block.num_samples
+                message.data = array.array("f", block.values.astype(np.float32).tobytes())
+                self._publisher.publish(message)
+
+    def device_diagnostics(self):
+        health = self.session.channel_health()
+        if health is None:
+            return [("channels", "warn", "no samples yet", {})]
+        railed, flat = health
+        names = self._names
+        railed_names = [names[k] for k in range(len(names)) if railed[k]]
+        flat_names = [names[k] for k in range(len(names)) if flat[k]]
+        problems = []
+        if railed_names:
+            problems.append(f"railed: {', '.join(railed_names)} (electrode off or saturated: check contact, lower the gain)")
+        if flat_names:
+            problems.append(f"lead-off/flat: {', '.join(flat_names)} (no signal: check the lead)")
+        return [("channels", "warn" if problems else "ok", "; ".join(problems) or "all channels live",
+                 {"railed": ",".join(railed_names), "lead_off": ",".join(flat_names),
+                  "gain": self.session.gain})]
+
+
+def main(args=None):
+    return main_for(CytonNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""`forceband train | calibrate | evaluate | ablate | label`: the EMG2Force jobs on the command line.
+Heavy imports (torch, the dataset reader) happen inside the handlers so `forceband --help` stays fast."""
+import argparse
+import json
+import pathlib
+import sys
+
+
+def _positive_int(text):
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _non_negative_int(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _fail(command: str, error) -> int:
+    print(f"forceband {command}: {error}", file=sys.stderr)
+    return 1
+
+
+def _user_errors():
+    from forceband_emg2force.checkpoint import CheckpointError
+    from forceband_emg2force.data import DatasetError
+    from forceband_emg2force.label import LabelError
+
+    return (CheckpointError, DatasetError, LabelError, ValueError, FileNotFoundError, RuntimeError)
+
+
+def _layout_recordings(recordings, layout):
+    """Keep one electrode layout: the one asked for, or the only one present."""
+    from forceband_emg2force.data import DatasetError, select
+
+    layouts = sorted({r.layout for r in recordings})
+    if layout is None:
+        if len(layouts) > 1:
+            raise DatasetError(f"the data mixes electrode layouts {layouts}; choose one with --layout")
+        return recordings
+    chosen = select(recordings, layout=layout)
+    if not chosen:
+        raise DatasetError(f"no {layout}-layout sessions in the data (layouts present: {layouts})")
+    return chosen
+
+
+def _train(args) -> int:
+    try:
+        from forceband_emg2force.data import load_recordings, select
+        from forceband_emg2force.train import load_config, pretrain
+
+        model_config, train_config = load_config(args.config)
+        overrides = {k: v for k, v in (("steps", args.steps), ("seed", args.seed), ("threads", args.threads),
+                                       ("device", args.device)) if v is not None}
+        if overrides:
+            from dataclasses import replace
+
+            train_config = replace(train_config, **overrides)
+        recordings = _layout_recordings(load_recordings(args.data), args.layout)
+        recordings = select(recordings, exclude_users=set(args.exclude_user or ()), with_force=True)
+        log_path = pathlib.Path(str(args.out) + ".log.csv")
+        model = pretrain(recordings, model_config, train_config, args.out, kind="ridge" if args.baseline else "emg2force",
+                         resume=not args.fresh, log_path=log_path, stop_after=args.stop_after)
+    except _user_errors() as error:
+        return _fail("train", error)
+    users = model.history[0]["users"]
+    print(f"wrote {args.out} ({model.kind}, channels {','.join(model.channel_names)}, users {','.join(users)}); "
+          f"training log {log_path}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    try:
+        from forceband_emg2force import checkpoint
+        from forceband_emg2force.calibrate import CalibrationConfig, calibrate
+        from forceband_emg2force.data import DatasetError, load_recordings, select
+
+        config = CalibrationConfig(steps=args.steps, trainable=args.trainable, threads=args.threads,
+                                   refit_normalisation=not args.keep_normalisation)
+        model = checkpoint.load(args.model)
+        recordings = [r for r in load_recordings(args.data) if r.channel_names == model.channel_names]
+        recordings = select(recordings, users={args.user} if args.user else None, with_force=True)
+        if args.kind != "any":
+            recordings = select(recordings, kinds={args.kind})
+        users = sorted({r.user_id for r in recordings})
+        if not recordings:
+            raise DatasetError(f"no {args.kind} sessions with fingertip force and channels "
+                               f"{','.join(model.channel_names)} in {', '.join(args.data)}")
+        if len(users) > 1:
+            raise DatasetError(f"the data holds several users {users}: calibrate one at a time with --user")
+        calibrated = calibrate(model, recordings, config)
+        checkpoint.save(args.out, calibrated)
+    except _user_errors() as error:
+        return _fail("calibrate", error)
+    entry = calibrated.history[-1]
+    print(f"wrote {args.out}: calibrated for {users[0]} on {entry['minutes']} min "
+          f"({entry['trainable']}, {len(entry.get('trainable_parameters', []))} tensors fine-tuned)")
+    return 0
+
+
+def _evaluate(args) -> int:
+    try:
+        from forceband_emg2force import checkpoint
+        from forceband_emg2force.data import DatasetError, load_recordings, select
+        from forceband_emg2force.evaluate import evaluate, markdown_table, write_report
+
+        model = checkpoint.load(args.model)
+        recordings = [r for r in load_recordings(args.data) if r.channel_names == model.channel_names]
+        recordings = select(recordings, users=set(args.user) if args.user else None, with_force=True)
+        if not args.include_calibration:
+            recordings = [r for r in recordings if r.kind != "calibration"]
+        if not recordings:
+            raise DatasetError(f"no sessions with fingertip force and channels {','.join(model.channel_names)} "
+                               "to evaluate on (calibration sessions are skipped unless --include-calibration)")
+        metrics, predictions = evaluate(model, recordings)
+        paths = write_report(metrics, predictions, args.report) if args.report else None
+    except _user_errors() as error:
+        return _fail("evaluate", error)
+    print(markdown_table(metrics))
+    if paths:
+        print("report: " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def _ablate(args) -> int:
+    try:
+        from forceband_emg2force.ablate import AblationConfig, ablation_markdown, run_ablation
+        from forceband_emg2force.data import load_recordings
+        from forceband_emg2force.train import load_config
+
+        model_config, train_config = load_config(args.config)
+        config = AblationConfig(steps=args.steps, calibration_steps=args.calibration_steps,
+                                held_out_users=args.held_out, seed=args.seed, threads=args.threads)
+        result = run_ablation(load_recordings(args.data), args.out, config, model_config, train_config,
+                              log=lambda text: print(text, file=sys.stderr))
+    except _user_errors() as error:
+        return _fail("ablate", error)
+    print(ablation_markdown(result))
+    print(f"written: {args.out}/ablation.md, ablation.json, ablation.png, full_model_report/")
+    return 0
+
+
+def _label(args) -> int:
+    try:
+        from forceband_emg2force import checkpoint
+        from forceband_emg2force.label import label_bag
+        from forceband_emg2force.train import configure_threads
+
+        configure_threads(args.threads)
+        summary = label_bag(args.in_bag, args.out_bag, checkpoint.load(args.model), hop=args.hop,
+                            progress=not args.quiet)
+    except _user_errors() as error:
+        return _fail("label", error)
+    print(json.dumps({k: summary[k] for k in ("blocks", "samples", "gaps")}))
+    print(f"wrote {args.out_bag} with /forceband/finger_forces for {summary['samples']} EMG samples")
+    return 0
+
+
+def register(subparsers):
+    train = subparsers.add_parser(
+        "train", help="pre-train EMG2Force (or the RMS+ridge baseline) on a multi-user dataset",
+        description="Pre-trains EMG2Force on every session with fingertip force under --data. Resumes from --out "
+        "when it exists (same config), deterministic for a seed, CPU by default, CUDA when present; launch with "
+        "`torchrun --nproc_per_node K $(which forceband) train ...` for DistributedDataParallel. Writes a "
+        "self-contained checkpoint (config, preprocessing, channel names) and a CSV training log beside it.")
+    train.add_argument("--data", required=True, nargs="+", help="dataset directory (or bag directories)")
+    train.add_argument("--out", required=True, help="checkpoint to write (and resume from)")
+    train.add_argument("--config", help="YAML with `model:` and `training:` sections "
+                       "(default: forceband_emg2force/config/train_default.yaml values)")
+    train.add_argument("--layout", help="electrode layout to train on when the data holds several")
+    train.add_argument("--exclude-user", action="append", help="leave this user out (repeatable), e.g. for testing")
+    train.add_argument("--baseline", action="store_true", help="fit the classical RMS envelope + ridge baseline instead")
+    train.add_argument("--steps", type=_non_negative_int, help="override training.steps")
+    train.add_argument("--seed", type=int, help="override training.seed")
+    train.add_argument("--threads", type=_positive_int, help="CPU threads (override training.threads)")
+    train.add_argument("--device", choices=("auto", "cpu", "cuda"), help="override training.device")
+    train.add_argument("--fresh", action="store_true", help="start over even if --out exists")
+    train.add_argument("--stop-after", type=_positive_int, metavar="STEP",
+                       help="end this run after STEP with a resumable checkpoint (for time-boxed jobs)")
+    train.set_defaults(func=_train)
+
+    calibrate = subparsers.add_parser(
+        "calibrate", help="adapt a pre-trained checkpoint to one user (the ~15-minute calibration)",
+        description="Refits the per-channel normalisation on the user's calibration sessions and fine-tunes the "
+        "input stems of both branches, the encoders' output norms and the force head (electrode shift, channel "
+        "gain, force scale); the decoder keeps its pre-trained weights. A ridge baseline is refitted.")
+    calibrate.add_argument("--model", required=True, help="pre-trained checkpoint")
+    calibrate.add_argument("--data", required=True, nargs="+", help="the user's calibration bag(s) or a directory")
+    calibrate.add_argument("--out", required=True, help="user checkpoint to write")
+    calibrate.add_argument("--user", help="user_id to use when the data holds several users")
+    calibrate.add_argument("--kind", default="calibration", choices=("calibration", "pretrain", "any"),
+                           help="session_kind to calibrate on (default calibration)")
+    calibrate.add_argument("--steps", type=_non_negative_int, default=300, help="fine-tuning steps (default 300)")
+    calibrate.add_argument("--trainable", default="input_and_head", choices=("input_and_head", "all"),
+                           help="which layers to fine-tune (default input_and_head)")
+    calibrate.add_argument("--keep-normalisation", action="store_true",
+                           help="keep the checkpoint's normalisation statistics instead of refitting them")
+    calibrate.add_argument("--threads", type=_positive_int, default=2, help="CPU threads (default 2)")
+    calibrate.set_defaults(func=_calibrate)
+
+    evaluate = subparsers.add_parser(
+        "evaluate", help="MAE/RMSE per finger and hand, contact PR/ROC AUC at 0.8 N, report + plots",
+        description="Evaluates a checkpoint on every session with fingertip force (and matching channels) under "
+        "--data, calibration sessions excluded. Prints a markdown table; --report DIR also writes report.json, "
+        "report.md, traces.png (predicted vs measured) and pr_curves.png.")
+    evaluate.add_argument("--model", required=True, help="checkpoint (usually a calibrated user checkpoint)")
+    evaluate.add_argument("--data", required=True, nargs="+", help="dataset directory or bag directories")
+    evaluate.add_argument("--report", help="directory for the JSON/markdown report and PNG plots")
+    evaluate.add_argument("--user", action="append", help="only this user_id (repeatable)")
+    evaluate.add_argument("--include-calibration", action="store_true", help="also evaluate calibration sessions")
+    evaluate.set_defaults(func=_evaluate)
+
+    ablate = subparsers.add_parser(
+        "ablate", help="the paper's ablation tables on one dataset (channels, layout, branches, baseline)",
+        description="Pre-trains, calibrates on held-out users and evaluates: full model, no IMU, no spectrogram, "
+        "4/2/1-channel masks, the even 8-channel layout (its own sessions: simulate with --layout both) and the "
+        "RMS+ridge baseline, plus the cold and user-only references for calibration. One table out.")
+    ablate.add_argument("--data", required=True, nargs="+", help="dataset directory")
+    ablate.add_argument("--out", default="ablation", help="output directory (default ./ablation)")
+    ablate.add_argument("--config", help="YAML with `model:` and `training:` sections")
+    ablate.add_argument("--steps", type=_positive_int, default=1200, help="pre-training steps per variant")
+    ablate.add_argument("--calibration-steps", type=_non_negative_int, default=300)
+    ablate.add_argument("--held-out", type=_positive_int, default=2, help="held-out users (default 2)")
+    ablate.add_argument("--seed", type=int, default=0)
+    ablate.add_argument("--threads", type=_positive_int, default=2)
+    ablate.set_defaults(func=_ablate)
+
+    label = subparsers.add_parser(
+        "label", help="add estimated /forceband/finger_forces to a demonstration bag (new bag, input untouched)",
+        description="Streams IN_BAG, copies every message into OUT_BAG and adds one FingerForces block per EMG "
+        "block (same stamp and sample indices), blending overlapping 5-s windows so there are no seams.")
+    label.add_argument("in_bag", help="recorded demonstration bag (never modified)")
+    label.add_argument("out_bag", help="new bag to write (must not exist)")
+    label.add_argument("--model", required=True, help="the user's calibrated checkpoint")
+    label.add_argument("--hop", type=_positive_int, help="samples between windows (default: half a window)")
+    label.add_argument("--threads", type=_positive_int, default=2)
+    label.add_argument("--quiet", action="store_true", help="no progress bar")
+    label.set_defaults(func=_label)

@@ -1,0 +1,188 @@
+"""emg2force_node: live per-finger force from /forceband/emg + /forceband/imu -> /forceband/finger_forces.
+
+A thin shell around estimator.StreamingEstimator: parameters, topics and timers only. Inference runs
+on the latest 5-s window at most `rate_hz` times a second, right when an EMG block arrives if the last
+inference is at least one period old, otherwise at the next timer tick; each published FingerForces
+block carries the stamp and sample indices of the EMG block its samples came from. Latency (EMG block
+arrival -> its forces published), input gaps and a channel mismatch are reported on /diagnostics.
+"""
+import collections
+import time
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+
+from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, spin
+from forceband_driver.schema import TOPIC_EMG, TOPIC_FINGER_FORCES_ESTIMATED, TOPIC_IMU
+from forceband_msgs.msg import EmgSamples, FingerForces
+
+NODE_NAME = "emg2force_node"
+MAX_RATE_HZ = 250.0
+LATENCY_HISTORY = 1000
+
+
+class SetupError(RuntimeError):
+    """The node cannot start as configured; the message says what to change."""
+
+
+class Emg2ForceNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.declare_parameter("model_path", "", ParameterDescriptor(
+            description="calibrated EMG2Force checkpoint (forceband calibrate --out)", read_only=True))
+        self.declare_parameter("rate_hz", 50.0, ParameterDescriptor(
+            description=f"inferences per second on the latest window, (0, {MAX_RATE_HZ}]"))
+        self.declare_parameter("threads", 1, ParameterDescriptor(description="torch CPU threads", read_only=True))
+        self.declare_parameter("diagnostics_period_s", 1.0, ParameterDescriptor(
+            description="period of the /diagnostics status", read_only=True))
+        rate = self.get_parameter("rate_hz").value
+        reason = _rate_problem(rate)
+        if reason:
+            raise SetupError(reason)
+        threads = self.get_parameter("threads").value
+        if threads < 1:
+            raise SetupError(f"threads={threads}: use 1 or more")
+        model_path = self.get_parameter("model_path").value
+        if not model_path:
+            raise SetupError("model_path is empty: pass a checkpoint, e.g. "
+                             "--ros-args -p model_path:=user03.pt (made by `forceband calibrate`)")
+
+        import torch
+
+        from forceband_emg2force import checkpoint
+        from forceband_emg2force.estimator import StreamingEstimator
+
+        torch.set_num_threads(threads)
+        try:
+            self.model = checkpoint.load(model_path)
+        except checkpoint.CheckpointError as error:
+            raise SetupError(str(error)) from None
+        self.estimator = StreamingEstimator(self.model)
+        self._checkpoint_error = checkpoint.CheckpointError
+        self._period = 1.0 / rate
+        self._last_inference = 0.0
+        self._last_emg_arrival = None
+        self._refusal = ""
+        self._malformed = 0
+        self._latencies = collections.deque(maxlen=LATENCY_HISTORY)
+        self._inference_times = collections.deque(maxlen=LATENCY_HISTORY)
+        self._published_blocks = 0
+
+        self._publisher = self.create_publisher(FingerForces, TOPIC_FINGER_FORCES_ESTIMATED, STREAM_QOS)
+        self.create_subscription(EmgSamples, TOPIC_EMG, self._on_emg, STREAM_QOS)
+        self.create_subscription(Imu, TOPIC_IMU, self._on_imu, STREAM_QOS)
+        self._timer = self.create_timer(self._period, self._on_timer)
+        self._diagnostics = DiagnosticsPublisher(self, hardware_id=f"emg2force:{model_path}")
+        self.create_timer(float(self.get_parameter("diagnostics_period_s").value), self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(f"EMG2Force {self.model.kind} from {model_path}: channels "
+                               f"{','.join(self.model.channel_names)}, {rate:g} Hz")
+
+    def _on_set_parameters(self, parameters):
+        for parameter in parameters:
+            if parameter.name == "rate_hz":
+                reason = _rate_problem(parameter.value)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+                self._period = 1.0 / parameter.value
+                self._timer.timer_period_ns = int(self._period * 1e9)
+        return SetParametersResult(successful=True)
+
+    def _on_imu(self, message: Imu):
+        a, g, q = message.linear_acceleration, message.angular_velocity, message.orientation
+        stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+        self.estimator.add_imu(stamp, np.array((a.x, a.y, a.z, g.x, g.y, g.z, q.w, q.x, q.y, q.z), np.float32))
+
+    def _on_emg(self, message: EmgSamples):
+        if self._refusal:
+            return
+        channels = len(message.channel_names)
+        data = np.asarray(message.data, np.float32)
+        if channels == 0 or data.size != message.num_samples * channels:
+            self._malformed += 1
+            self.get_logger().warning(f"dropping a malformed EMG block: {data.size} values for "
+                                      f"{message.num_samples} samples x {channels} channels")
+            return
+        stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+        try:
+            missing = self.estimator.add_emg(message.first_sample_index, stamp, message.sample_rate,
+                                             tuple(message.channel_names), data.reshape(message.num_samples, channels))
+        except self._checkpoint_error as error:
+            self._refusal = str(error)
+            self.get_logger().error(f"refusing the EMG stream: {error}")
+            self._publish_diagnostics()
+            return
+        if missing:
+            self.get_logger().warning(f"EMG input gap: {missing} samples missing before index "
+                                      f"{message.first_sample_index}")
+        self._last_emg_arrival = time.monotonic()
+        if time.monotonic() - self._last_inference >= self._period:
+            self._infer()
+
+    def _on_timer(self):
+        if self.estimator.has_pending and time.monotonic() - self._last_inference >= 0.999 * self._period:
+            self._infer()
+
+    def _infer(self):
+        started = time.monotonic()
+        self._last_inference = started
+        blocks = self.estimator.estimate()
+        self._inference_times.append(time.monotonic() - started)
+        for block in blocks:
+            message = FingerForces()
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(block.stamp_ns, 1_000_000_000)
+            message.header.frame_id = "forceband"
+            message.sample_rate = block.sample_rate
+            message.first_sample_index = block.first_sample_index
+            message.num_samples = block.forces.shape[0]
+            message.force = block.forces.astype(np.float32).ravel().tolist()
+            self._publisher.publish(message)
+            self._latencies.append(time.monotonic() - block.arrived)
+            self._published_blocks += 1
+
+    def _publish_diagnostics(self):
+        statuses = []
+        if self._latencies:
+            latency_ms = np.asarray(self._latencies) * 1e3
+            inference_ms = np.asarray(self._inference_times) * 1e3
+            p50, p99 = np.percentile(latency_ms, [50, 99])
+            statuses.append(("latency", "ok" if p99 < 1e3 * self._period + 20.0 else "warn",
+                             f"EMG arrival -> forces published p50 {p50:.1f} ms, p99 {p99:.1f} ms",
+                             {"p50_ms": f"{p50:.2f}", "p99_ms": f"{p99:.2f}",
+                              "inference_p50_ms": f"{np.percentile(inference_ms, 50):.2f}",
+                              "published_blocks": self._published_blocks}))
+        values = {"gap_events": self.estimator.gap_events, "gap_samples": self.estimator.gap_samples,
+                  "dropped_samples": self.estimator.dropped_samples, "malformed_blocks": self._malformed,
+                  "warmed_up": self.estimator.warmed_up}
+        if self._refusal:
+            statuses.append(("input", "error", self._refusal, values))
+        elif self._last_emg_arrival is None or time.monotonic() - self._last_emg_arrival > 1.0:
+            statuses.append(("input", "stale", f"no EMG on {TOPIC_EMG} for over 1 s", values))
+        elif self.estimator.gap_events:
+            statuses.append(("input", "warn", f"{self.estimator.gap_samples} EMG samples missing in "
+                             f"{self.estimator.gap_events} gaps", values))
+        else:
+            statuses.append(("input", "ok", "EMG and IMU streaming", values))
+        self._diagnostics.publish(statuses)
+
+
+def _rate_problem(rate) -> str:
+    if not isinstance(rate, (int, float)) or not 0.0 < rate <= MAX_RATE_HZ:
+        return f"rate_hz={rate!r} must be in (0, {MAX_RATE_HZ:g}] Hz (the EMG sample rate is the most useful)"
+    return ""
+
+
+def main(args=None) -> int:
+    import sys
+
+    try:
+        return spin(Emg2ForceNode, args)
+    except SetupError as error:
+        print(f"{NODE_NAME}: {error}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,166 @@
+"""The one preprocessing stage of EMG2Force, shared by training, calibration, evaluation, the live node
+and bag labeling, and serialised into every checkpoint so they can never disagree.
+
+EMG is filtered with causal IIR second-order sections whose state is carried across calls, so a session
+processed in one go and the same session streamed block by block give identical samples: there is no
+zero-phase (filtfilt) filter offline that the live node could not reproduce. Filters: a Butterworth
+high-pass near 20 Hz (removes the electrode DC offset and motion artefacts) and notches at the mains
+frequency and its harmonics below the 125 Hz Nyquist. Every channel is then scaled by statistics fitted
+on training data (per-channel robust scale for EMG, mean/std for IMU) and clipped, so an artefact
+spike cannot dominate a window.
+"""
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy import signal
+
+from forceband_driver.schema import IMU_CHANNELS, SAMPLE_RATE_HZ
+
+CLIP_SIGMAS = 8.0
+"""Normalised values are clipped to +-8: real muscle activity stays inside, electrode pops do not."""
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Causal EMG filter design; validated so every cut-off stays below the Nyquist frequency."""
+
+    sample_rate: float = SAMPLE_RATE_HZ
+    highpass_hz: float = 20.0
+    highpass_order: int = 4
+    mains_hz: float = 60.0
+    """50 or 60 (the local grid); 0 disables the notch."""
+    notch_quality: float = 20.0
+
+    def __post_init__(self):
+        nyquist = self.sample_rate / 2.0
+        if not 0.0 < self.highpass_hz < nyquist:
+            raise ValueError(f"highpass_hz={self.highpass_hz} must lie in (0, {nyquist}) Hz (the Nyquist)")
+        if self.mains_hz not in (0.0, 50.0, 60.0):
+            raise ValueError(f"mains_hz={self.mains_hz}: use 50 or 60 (the local mains) or 0 for no notch")
+        if self.highpass_order < 1 or self.notch_quality <= 0:
+            raise ValueError("highpass_order must be >= 1 and notch_quality > 0")
+
+    def notch_frequencies(self):
+        """Mains and its harmonics strictly below Nyquist (60 Hz -> 60, 120; 50 Hz -> 50, 100)."""
+        if not self.mains_hz:
+            return ()
+        nyquist = self.sample_rate / 2.0
+        return tuple(k * self.mains_hz for k in range(1, 10) if k * self.mains_hz < nyquist - 1.0)
+
+    def sos(self) -> np.ndarray:
+        """The cascade as second-order sections: high-pass, then one notch per mains harmonic."""
+        sections = [signal.butter(self.highpass_order, self.highpass_hz, btype="highpass",
+                                  fs=self.sample_rate, output="sos")]
+        for frequency in self.notch_frequencies():
+            b, a = signal.iirnotch(frequency, self.notch_quality, fs=self.sample_rate)
+            sections.append(signal.tf2sos(b, a))
+        return np.concatenate(sections).astype(np.float64)
+
+
+@dataclass
+class NormalisationStats:
+    """Per-channel scaling fitted on training data (and refitted per user at calibration)."""
+
+    emg_scale: list = field(default_factory=list)
+    imu_mean: list = field(default_factory=list)
+    imu_scale: list = field(default_factory=list)
+
+
+class StreamState:
+    """Filter memory of one continuous stream; a new stream (new session, input gap) starts fresh."""
+
+    def __init__(self):
+        self.zi = None
+
+
+class Preprocessor:
+    """Raw (uV, IMU units) -> normalised model input X = [X_EMG; X_IMU] of shape (C + D, n)."""
+
+    def __init__(self, channel_names, filter_config: FilterConfig = FilterConfig(),
+                 stats: NormalisationStats = None):
+        self.channel_names = tuple(channel_names)
+        if not self.channel_names:
+            raise ValueError("a Preprocessor needs at least one EMG channel name")
+        self.filter_config = filter_config
+        self._sos = filter_config.sos()
+        self.stats = stats
+        if stats is not None:
+            self._check_stats(stats)
+
+    @property
+    def num_emg(self) -> int:
+        return len(self.channel_names)
+
+    @property
+    def num_channels(self) -> int:
+        return self.num_emg + len(IMU_CHANNELS)
+
+    def _check_stats(self, stats: NormalisationStats):
+        if len(stats.emg_scale) != self.num_emg or len(stats.imu_mean) != len(IMU_CHANNELS) \
+                or len(stats.imu_scale) != len(IMU_CHANNELS):
+            raise ValueError(f"normalisation statistics do not match {self.num_emg} EMG + "
+                             f"{len(IMU_CHANNELS)} IMU channels")
+
+    def filter_emg(self, emg_uv: np.ndarray, state: StreamState) -> np.ndarray:
+        """Causal high-pass + notch of (C, n) microvolts, carrying `state` so blocks join seamlessly.
+        The first sample of a stream initialises the state at steady state for that level, so the
+        electrode DC offset does not ring through the high-pass."""
+        emg = np.asarray(emg_uv, dtype=np.float64)
+        if emg.ndim != 2 or emg.shape[0] != self.num_emg:
+            raise ValueError(f"EMG block must be ({self.num_emg}, n) for channels {self.channel_names}, "
+                             f"got {emg.shape}")
+        if emg.shape[1] == 0:
+            return emg.astype(np.float32)
+        if not np.all(np.isfinite(emg)):
+            raise ValueError("EMG block contains NaN or infinite samples; repair or drop that recording")
+        if state.zi is None:
+            steady = signal.sosfilt_zi(self._sos)  # (sections, 2)
+            state.zi = steady[:, None, :] * emg[None, :, 0, None]
+        filtered, state.zi = signal.sosfilt(self._sos, emg, axis=1, zi=state.zi)
+        return filtered.astype(np.float32)
+
+    def normalise(self, filtered_emg: np.ndarray, imu: np.ndarray) -> np.ndarray:
+        """Scale filtered EMG (C, n) and IMU (D, n) with the fitted statistics, clip, stack."""
+        if self.stats is None:
+            raise RuntimeError("normalisation statistics are not fitted: call fit() on training data first")
+        imu = np.asarray(imu, dtype=np.float32)
+        if imu.shape != (len(IMU_CHANNELS), filtered_emg.shape[1]):
+            raise ValueError(f"IMU block must be ({len(IMU_CHANNELS)}, {filtered_emg.shape[1]}), got {imu.shape}")
+        if not np.all(np.isfinite(imu)):
+            raise ValueError("IMU block contains NaN or infinite samples; repair or drop that recording")
+        emg = filtered_emg / np.asarray(self.stats.emg_scale, dtype=np.float32)[:, None]
+        imu = (imu - np.asarray(self.stats.imu_mean, dtype=np.float32)[:, None]) \
+            / np.asarray(self.stats.imu_scale, dtype=np.float32)[:, None]
+        return np.clip(np.concatenate([emg, imu]), -CLIP_SIGMAS, CLIP_SIGMAS).astype(np.float32)
+
+    def process(self, emg_uv: np.ndarray, imu: np.ndarray, state: StreamState) -> np.ndarray:
+        """One block of a stream: filter (state carried) then normalise -> (C + D, n) float32."""
+        return self.normalise(self.filter_emg(emg_uv, state), imu)
+
+    def fit(self, recordings) -> NormalisationStats:
+        """Fit statistics on an iterable of (emg_uv (C, n), imu (D, n)) recordings. EMG scale is the
+        per-channel median absolute deviation of filtered EMG (robust to artefacts), IMU is mean/std."""
+        emg_parts, imu_parts = [], []
+        for emg_uv, imu in recordings:
+            emg_parts.append(self.filter_emg(emg_uv, StreamState()))
+            imu_parts.append(np.asarray(imu, dtype=np.float64))
+        if not emg_parts:
+            raise ValueError("cannot fit normalisation statistics on zero recordings")
+        emg = np.concatenate(emg_parts, axis=1)
+        imu = np.concatenate(imu_parts, axis=1)
+        mad = np.median(np.abs(emg - np.median(emg, axis=1, keepdims=True)), axis=1) * 1.4826
+        self.stats = NormalisationStats(
+            emg_scale=[float(max(v, 1e-3)) for v in mad],
+            imu_mean=[float(v) for v in imu.mean(axis=1)],
+            imu_scale=[float(max(v, 1e-3)) for v in imu.std(axis=1)],
+        )
+        return self.stats
+
+    def to_dict(self) -> dict:
+        return {"channel_names": list(self.channel_names), "filter": asdict(self.filter_config),
+                "stats": asdict(self.stats) if self.stats is not None else None}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Preprocessor":
+        stats = NormalisationStats(**data["stats"]) if data.get("stats") else None
+        return cls(data["channel_names"], FilterConfig(**data["filter"]), stats)

@@ -1,0 +1,179 @@
+"""The robot-side subcommands of the `forceband` CLI (heavy imports stay inside the handlers)."""
+import argparse
+import pathlib
+import sys
+
+NODES = ("arm_node", "gripper_node", "tip_force_node", "force_controller_node", "plan_player_node")
+
+
+def _sim_eval(args) -> int:
+    from tqdm import tqdm
+
+    from forceband_ur5.sim_eval import run, table_text
+    from forceband_ur5.world.objects import OBJECTS
+
+    objects = list(OBJECTS) if args.objects == ["all"] else args.objects
+    controllers = (["binary", "continuous", "force"] if args.controller == "all" else [args.controller])
+    if args.trials < 1:
+        print("--trials must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        with tqdm(total=len(objects) * len(controllers) * args.trials, desc="sim-eval", unit="trial",
+                  disable=args.quiet) as progress:
+            results, (table, json_path, png_path) = run(controllers, objects, args.trials, args.seed, args.out,
+                                                        progress=progress, plan_kind=args.plan)
+    except ValueError as error:
+        print(f"sim-eval: {error}", file=sys.stderr)
+        return 2
+    print(table_text(table, objects))
+    print(f"wrote {json_path} and {png_path}")
+    return 0
+
+
+def _emulate_gripper(args) -> int:
+    import time
+
+    from forceband_ur5.robotiq.emulator import UrcapEmulator
+    from forceband_ur5.robotiq.modbus_emulator import ModbusRtuEmulator
+
+    try:
+        emulator = ModbusRtuEmulator(args.object) if args.modbus else UrcapEmulator(port=args.port,
+                                                                                     object_name=args.object)
+    except (ValueError, OSError) as error:
+        print(f"emulate-gripper: {error}", file=sys.stderr)
+        return 2
+    with emulator:
+        where = (f"Modbus RTU on {emulator.port} (gripper_node -p transport:=modbus -p serial_port:={emulator.port})"
+                 if args.modbus else f"URCap socket on 127.0.0.1:{emulator.port}")
+        print(f"Robotiq 2F-85 emulator: {where}; object between the jaws: {args.object or 'none'}; Ctrl-C stops",
+              flush=True)
+        try:
+            while True:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def _robot_sim(args) -> int:
+    """The whole robot-side node graph in one process, on emulated hardware, driven by a scripted plan."""
+    import threading
+    import time
+
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from forceband_driver.schema import TOPIC_FORCE_CONTROLLER_STATE
+    from forceband_msgs.msg import ForceControllerState
+    from forceband_ur5.nodes.arm_node import ArmNode
+    from forceband_ur5.nodes.force_controller_node import ForceControllerNode
+    from forceband_ur5.nodes.gripper_node import GripperNode
+    from forceband_ur5.nodes.plan_player_node import PlanPlayerNode
+    from forceband_ur5.nodes.tip_force_node import TipForceNode
+    from forceband_ur5.robotiq.emulator import UrcapEmulator
+    from forceband_ur5.tipforce.sources import EmulatorSource
+    from forceband_ur5.world.objects import OBJECTS
+
+    if args.object not in OBJECTS:
+        print(f"robot-sim: unknown object {args.object!r}; Table-2 objects are {list(OBJECTS)}", file=sys.stderr)
+        return 2
+    rclpy.init()
+    states, peaks = [], {}
+    with UrcapEmulator(object_name=args.object) as emulator:
+        player = PlanPlayerNode(parameter_overrides=[Parameter("object", value=args.object),
+                                                     Parameter("plan", value=args.plan)])
+        nodes = [GripperNode(parameter_overrides=[Parameter("port", value=emulator.port),
+                                                  Parameter("poll_rate_hz", value=100.0)]),
+                 TipForceNode(source=EmulatorSource(emulator.device, (0, 0, 1, 1))),
+                 ForceControllerNode(parameter_overrides=[Parameter("stale_after_s", value=args.stale_after)]),
+                 ArmNode(parameter_overrides=[Parameter("backend", value="sim")]), player]
+        nodes[-1].create_subscription(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, states.append, 100)
+        executor = MultiThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        thread = threading.Thread(target=executor.spin, daemon=True)
+        thread.start()
+        deadline = time.monotonic() + args.timeout
+        try:
+            while not player.done and time.monotonic() < deadline:
+                time.sleep(0.5)
+                if states:
+                    state = states[-1]
+                    peaks[player.stage] = max(peaks.get(player.stage, 0.0), state.measured_force_n or 0.0)
+                    print(f"t={player.tau:5.2f}s {player.stage:7s} {state.phase_name:9s} "
+                          f"paused={int(state.policy_paused)} target={state.target_force_n:5.2f} N "
+                          f"measured={state.measured_force_n:5.2f} N aperture={state.aperture_mm:5.1f} mm {state.message}", flush=True)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            executor.shutdown(timeout_sec=2.0)
+            thread.join(timeout=2.0)
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
+    print("peak measured grip force per stage: " + ", ".join(f"{k} {v:.1f} N" for k, v in peaks.items()))
+    if not player.done:
+        print(f"robot-sim: the plan did not finish within {args.timeout} s", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _run_node(args) -> int:
+    import importlib
+
+    module = importlib.import_module(f"forceband_ur5.nodes.{args.node}")
+    ros_args = [a for a in args.ros_args if a != "--ros-args"]
+    return module.main([f"forceband ur5-node {args.node}"] + (["--ros-args", *ros_args] if ros_args else []))
+
+
+def register(subparsers) -> None:
+    sim = subparsers.add_parser(
+        "sim-eval", help="Table-2 pick-squeeze-place evaluation in the simulator (JSON + force-trace PNG)",
+        description="Runs the scripted pick-squeeze-place plan on the simulated UR5 + Robotiq 2F-85 + Paxini "
+        "setup for each object of paper Table 2 and prints pick-and-place / squeeze successes per object. "
+        "--controller binary (open/close gripper), continuous (aperture retargeted from video) or force "
+        "(pre-grasp + force PD, the paper's method).")
+    sim.add_argument("--controller", choices=("binary", "continuous", "force", "all"), default="force",
+                     help="gripper executor; 'all' runs the three and prints the three Table-2 rows")
+    sim.add_argument("--plan", choices=("binary", "continuous", "force"), default=None,
+                     help="scripted policy driving the executor (default: the executor's own plan), e.g. "
+                     "--controller force --plan binary shows the force controller without a force channel")
+    sim.add_argument("--objects", nargs="+", default=["all"], help="Table-2 object names, or 'all'")
+    sim.add_argument("--trials", type=int, default=10, help="trials per object (default 10, as in Table 2)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", type=pathlib.Path, default=pathlib.Path("sim_eval_out"),
+                     help="folder for sim_eval.json and sim_eval_traces.png")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.set_defaults(func=_sim_eval)
+
+    emulate = subparsers.add_parser(
+        "emulate-gripper", help="Robotiq 2F-85 URCap socket emulator on 127.0.0.1 (for gripper_node without hardware)",
+        description="Serves the Robotiq URCap text protocol (SET/GET ACT GTO POS SPE FOR OBJ STA) on 127.0.0.1, or "
+        "Modbus RTU on a pseudo-terminal (--modbus), with the simulator's 2F-85 dynamics, optionally with a "
+        "Table-2 object between the jaws.")
+    emulate.add_argument("--port", type=int, default=63352, help="TCP port on 127.0.0.1 (URCap)")
+    emulate.add_argument("--modbus", action="store_true", help="serve Modbus RTU on a pseudo-terminal instead")
+    emulate.add_argument("--object", default=None, help="Table-2 object between the jaws (default: none)")
+    emulate.set_defaults(func=_emulate_gripper)
+
+    robot = subparsers.add_parser(
+        "robot-sim", help="the robot node graph on emulated hardware, driven by a scripted pick-squeeze-place plan",
+        description="Starts gripper_node (on the URCap emulator with a Table-2 object between the jaws), "
+        "tip_force_node (sim sensors), force_controller_node, arm_node (sim UR5) and plan_player_node (the "
+        "policy stand-in, honouring the pre-grasp pause) in one process and prints the controller's state.")
+    robot.add_argument("--object", default="mustard", help="Table-2 object (default mustard)")
+    robot.add_argument("--plan", choices=("binary", "continuous", "force"), default="force")
+    robot.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
+    robot.add_argument("--stale-after", type=float, default=1.0,
+                       help="force controller stale-force limit in s (default 1.0: five nodes share one Python "
+                       "process here; the shipped YAML uses 0.1 for separate processes)")
+    robot.set_defaults(func=_robot_sim)
+
+    node = subparsers.add_parser(
+        "ur5-node", help="run one robot-side ROS node (same as `ros2 run forceband_ur5 <node>`)",
+        description="Starts arm_node, gripper_node, tip_force_node, force_controller_node or plan_player_node with its YAML "
+        "parameters; extra arguments after the node name go to ROS (e.g. -p backend:=sim).")
+    node.add_argument("node", choices=NODES)
+    node.add_argument("ros_args", nargs=argparse.REMAINDER, help="ROS arguments, e.g. -p backend:=sim")
+    node.set_defaults(func=_run_node)

@@ -1,0 +1,6 @@
+"""Robot-side topics used only inside forceband_ur5 (the policy-facing ones live in forceband_driver.schema)."""
+TOPIC_GRIPPER_COMMAND = "/forceband/gripper/command"
+TOPIC_GRIPPER_STATE = "/forceband/gripper/state"
+TOPIC_GRIP_FORCE = "/forceband/grip_force"
+TOPIC_TCP_POSE = "/forceband/arm/tcp_pose"
+TOPIC_JOINT_STATES = "/joint_states"

@@ -1,0 +1,80 @@
+"""ROS-free cores: orientation fusion, FSR calibration (both directions, bad files), the clock
+estimator and the dashboard."""
+import numpy as np
+import pytest
+
+from forceband_driver.clock import SampleClock
+from forceband_driver.dashboard import Dashboard
+from forceband_driver.fsr.calibration import FsrCalibration
+from forceband_driver.imu.fusion import OrientationFilter, quaternion_to_euler_deg
+from forceband_driver.ros_common import config_file
+from forceband_driver.schema import FINGERS
+
+
+def test_orientation_filter_converges_to_a_static_tilt():
+    roll = np.deg2rad(30.0)
+    gravity = 9.80665 * np.array([0.0, np.sin(roll), np.cos(roll)])
+    fusion = OrientationFilter(250.0)
+    quaternions = fusion.update(np.tile(gravity, (1500, 1)), np.zeros((1500, 3)))
+    assert quaternions.shape == (1500, 4)
+    assert np.allclose(np.linalg.norm(quaternions, axis=1), 1.0, atol=1e-5)
+    assert quaternion_to_euler_deg(quaternions[-1])[0] == pytest.approx(30.0, abs=0.5)
+
+
+def test_orientation_filter_integrates_the_gyro():
+    fusion = OrientationFilter(250.0)
+    fusion.update(np.tile([0.0, 0.0, 9.80665], (750, 1)), np.zeros((750, 3)))       # settle level
+    yaw_rate = np.deg2rad(45.0)
+    quaternions = fusion.update(np.tile([0.0, 0.0, 9.80665], (500, 1)), np.tile([0.0, 0.0, yaw_rate], (500, 1)))
+    assert quaternion_to_euler_deg(quaternions[-1])[2] == pytest.approx(90.0, abs=2.0)   # 2 s at 45 deg/s
+
+
+def test_fsr_calibration_is_one_curve_used_both_ways():
+    calibration = FsrCalibration.from_yaml(config_file("forceband_driver", "fsr_calibration"))
+    assert len(calibration.sensor_ids) == len(FINGERS)
+    forces = np.linspace(0.0, 30.0, 301)[:, None].repeat(5, axis=1)
+    adc = calibration.to_adc(forces)
+    assert np.all(np.diff(adc, axis=0) >= 0) and adc.max() <= 4095
+    assert np.max(np.abs(calibration.to_newtons(adc) - forces)) < 0.1
+    first = calibration.curves[0]
+    assert calibration.to_newtons(first.adc[None, :].repeat(5, 0).T)[:, 0] == pytest.approx(first.newtons)
+
+
+def test_fsr_calibration_rejects_bad_files_with_reasons(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("sensors:\n  - {id: A, finger: thumb, adc: [0, 100, 50], newtons: [0, 1, 2]}\n")
+    with pytest.raises(ValueError, match="strictly increase"):
+        FsrCalibration.from_yaml(path)
+    path.write_text("sensors:\n  - {id: A, finger: thumb, adc: [0, 100], newtons: [0, 1]}\n")
+    with pytest.raises(ValueError, match=r"no calibration for \['index'"):
+        FsrCalibration.from_yaml(path)
+    with pytest.raises(ValueError, match="cannot read"):
+        FsrCalibration.from_yaml(tmp_path / "missing.yaml")
+
+
+def test_sample_clock_follows_the_lower_envelope_and_drift():
+    rng = np.random.default_rng(0)
+    clock = SampleClock(250.0)
+    drift = 50e-6
+    start_ns = 1_000_000_000_000
+    for index in range(5, 250 * 20, 5):               # reads every 5 samples, 0.5-20 ms late
+        true_ns = start_ns + index * 4_000_000 * (1 + drift)
+        clock.observe(index, int(true_ns + 500_000 + rng.exponential(3e6)))
+    probe = 250 * 20
+    assert abs(clock.stamp_ns(probe) - (start_ns + probe * 4_000_000 * (1 + drift))) < 1_000_000
+    assert clock.drift_ppm == pytest.approx(50.0, abs=20.0)
+
+
+def test_dashboard_shows_rms_orientation_forces_and_losses():
+    dashboard = Dashboard()
+    t = np.arange(250) / 250.0
+    emg = np.stack([5000.0 + 10.0 * np.sin(2 * np.pi * 40 * t), -3000.0 + 0 * t], axis=1)
+    dashboard.add_emg(0, ("EPB", "ED"), emg[:125], now=0.0)
+    dashboard.add_emg(130, ("EPB", "ED"), emg[125:], now=0.5)
+    dashboard.add_force(0, np.full((10, 5), 2.5), now=0.5)
+    dashboard.add_imu(0, (1.0, 0.0, 0.0, 0.0), now=0.5)
+    assert dashboard.emg.lost == 5
+    np.testing.assert_allclose(dashboard.emg_rms(), [10.0 / np.sqrt(2), 0.0], atol=0.05)
+    text = dashboard.render(1.0, 20.0)
+    assert "EPB" in text and "7.1" in text and "thumb" in text and "2.50" in text and "roll" in text
+    assert "lost 5" in dashboard.summary_line(1.0)

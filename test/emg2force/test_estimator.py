@@ -1,0 +1,94 @@
+import numpy as np
+import pytest
+
+from forceband_driver.schema import SAMPLE_RATE_HZ
+from forceband_emg2force import checkpoint
+from forceband_emg2force.checkpoint import CheckpointError
+from forceband_emg2force.data import prepare
+from forceband_emg2force.estimator import OverlapBlender, StreamingEstimator, blend_weights, predict_recording
+
+
+@pytest.fixture(scope="module")
+def model(tiny_checkpoint):
+    return checkpoint.load(tiny_checkpoint)
+
+
+@pytest.fixture(scope="module")
+def longest(tiny_recordings):
+    return max(tiny_recordings, key=lambda r: r.num_samples)
+
+
+@pytest.fixture(scope="module")
+def prepared(model, longest):
+    assert longest.num_samples >= 3700
+    return prepare([longest], model.preprocessor)[0]
+
+
+def test_hann_blend_weights_sum_to_a_constant_at_half_overlap():
+    weights = blend_weights(1250)
+    np.testing.assert_allclose(weights[:625] + weights[625:], 1.0, atol=1e-3)
+    assert weights.min() > 0
+
+
+@pytest.mark.parametrize("length", [600, 1250, 3001])
+def test_every_sample_gets_a_force(model, prepared, length):
+    forces = predict_recording(model, prepared.x[:, :length])
+    assert forces.shape == (5, length)
+    assert np.all(np.isfinite(forces)) and np.all(forces >= 0)
+
+
+def test_streamed_blending_equals_one_pass(model, prepared):
+    x = prepared.x[:, :3700]
+    one_pass = predict_recording(model, x, hop=500)
+    blender = OverlapBlender(model, hop=500, batch_windows=2)
+    rng = np.random.default_rng(0)
+    edges = np.unique(np.r_[0, rng.integers(1, 3700, 25), 3700])
+    parts = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        parts += blender.push(x[:, a:b])
+    parts += blender.finish()
+    np.testing.assert_allclose(np.concatenate(parts, axis=1), one_pass, atol=1e-5)
+
+
+def _feed(estimator, recording, start, stop, block=25, skip=()):
+    period_ns = int(1e9 / SAMPLE_RATE_HZ)
+    sent = []
+    for first in range(start, stop, block):
+        if first in skip:
+            continue
+        for i in range(first, first + block):
+            estimator.add_imu(i * period_ns, recording.imu[:, i])
+        estimator.add_emg(first, first * period_ns, SAMPLE_RATE_HZ, recording.channel_names,
+                          recording.emg[:, first:first + block].T)
+        sent.append(first)
+    return sent
+
+
+def test_live_window_matches_offline_preprocessing_and_stamps_match_blocks(model, longest, prepared):
+    recording = longest
+    estimator = StreamingEstimator(model)
+    _feed(estimator, recording, 0, 1500)
+    assert estimator.warmed_up
+    estimator.estimate()
+    sent = _feed(estimator, recording, 1500, 1600)
+    blocks = estimator.estimate()
+    assert [b.first_sample_index for b in blocks] == sent
+    assert [b.stamp_ns for b in blocks] == [first * int(1e9 / SAMPLE_RATE_HZ) for first in sent]
+    offline = model.predict(prepared.x[None, :, 1600 - 1250:1600])[0]
+    np.testing.assert_allclose(np.concatenate([b.forces for b in blocks]), offline[:, -100:].T, atol=1e-4)
+
+
+def test_gaps_are_counted_and_later_samples_keep_their_place(model, tiny_recordings):
+    recording = tiny_recordings[0]
+    estimator = StreamingEstimator(model)
+    sent = _feed(estimator, recording, 0, 300, skip=(100, 125))
+    blocks = estimator.estimate()
+    assert estimator.gap_events == 1 and estimator.gap_samples == 50
+    assert [b.first_sample_index for b in blocks] == sent
+    assert all(b.forces.shape == (25, 5) for b in blocks)
+
+
+def test_a_stream_with_other_channels_is_refused(model, tiny_recordings):
+    estimator = StreamingEstimator(model)
+    with pytest.raises(CheckpointError, match="trained on 8 EMG channels"):
+        estimator.add_emg(0, 0, SAMPLE_RATE_HZ, tuple(f"EVEN{i}" for i in range(1, 9)), np.zeros((10, 8)))

@@ -1,0 +1,28 @@
+"""The robot-side `forceband` subcommands as a user runs them (subprocesses)."""
+import subprocess
+import sys
+
+CLI = [sys.executable, "-m", "forceband_driver.forceband_cli"]
+
+
+def test_help_lists_the_robot_commands():
+    completed = subprocess.run(CLI + ["--help"], capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0
+    for command in ("sim-eval", "emulate-gripper", "ur5-node"):
+        assert command in completed.stdout
+
+
+def test_node_with_a_bad_parameter_exits_with_the_reason():
+    completed = subprocess.run(CLI + ["ur5-node", "force_controller_node", "-p", "max_force_n:=3.0"],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2
+    assert "max_force_n (3.0) - force_margin_n (2.0) must exceed pregrasp_force_n (5.0)" in completed.stderr
+    assert "Traceback" not in completed.stderr
+
+
+def test_arm_node_rtde_backend_without_a_robot_explains():
+    completed = subprocess.run(CLI + ["ur5-node", "arm_node", "-p", "backend:=rtde", "-p", "robot_ip:=127.0.0.1"],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2
+    assert "cannot connect to the UR controller at 127.0.0.1" in completed.stderr
+    assert "Traceback" not in completed.stderr

@@ -1,0 +1,48 @@
+"""The whole gripper chain on real topics: URCap emulator (a mustard bottle between the jaws) <- TCP ->
+gripper_node, tip_force_node (sim sensors at the reported aperture), force_controller_node, and a stand-in
+policy publishing EndEffectorAction and honouring the pause handshake."""
+import pytest
+from rclpy.parameter import Parameter
+
+from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
+from forceband_msgs.msg import EndEffectorAction, ForceControllerState
+from forceband_ur5.nodes.force_controller_node import ForceControllerNode
+from forceband_ur5.nodes.gripper_node import GripperNode
+from forceband_ur5.nodes.tip_force_node import TipForceNode
+from forceband_ur5.plans import TOP_DOWN_6D
+from forceband_ur5.robotiq.emulator import UrcapEmulator
+
+
+def test_pregrasp_pause_then_force_tracking_then_safe_open(ros_graph):
+    with UrcapEmulator(object_name="mustard") as emulator:
+        ros_graph.add(GripperNode(context=ros_graph.context, parameter_overrides=[
+            Parameter("port", value=emulator.port), Parameter("poll_rate_hz", value=100.0)]))
+        tip = ros_graph.add(TipForceNode(context=ros_graph.context, parameter_overrides=[
+            Parameter("backend", value="sim"), Parameter("sim_object", value="mustard")]))
+        ros_graph.add(ForceControllerNode(context=ros_graph.context, parameter_overrides=[
+            Parameter("stale_after_s", value=2.0)]))
+        policy = ros_graph.node("policy_probe")
+        states = []
+        policy.create_subscription(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, states.append, 100)
+        actions = policy.create_publisher(EndEffectorAction, TOPIC_EE_ACTION, 10)
+
+        def command(aperture, force):
+            actions.publish(EndEffectorAction(position_m=[0.45, 0.0, 0.06], rotation_6d=list(TOP_DOWN_6D),
+                                              aperture=aperture, force_n=force))
+
+        assert ros_graph.wait_for(lambda: (command(1.0, 0.0), states and states[-1].phase_name == "OPEN")[1], 15.0)
+        assert ros_graph.wait_for(lambda: (command(0.0, 12.0), states[-1].phase_name == "PRE_GRASP")[1], 10.0)
+        assert states[-1].policy_paused
+        assert ros_graph.wait_for(lambda: (command(0.0, 12.0), states[-1].phase_name == "TRACKING")[1], 15.0)
+        resumed = states[-1]
+        assert not resumed.policy_paused
+        assert resumed.measured_force_n == pytest.approx(5.0, abs=0.8), "resumed at the 5 N pre-grasp force"
+        assert ros_graph.wait_for(lambda: (command(0.0, 12.0), abs(states[-1].measured_force_n - 12.0) < 1.0)[1],
+                                  15.0)
+        assert emulator.force_n == pytest.approx(12.0, abs=1.5), "the emulated jaws really squeeze 12 N"
+        assert states[-1].target_force_n == pytest.approx(12.0)
+
+        tip._stop.set()                                 # the fingertip sensors go silent
+        assert ros_graph.wait_for(lambda: (command(0.0, 12.0), states[-1].phase_name == "FAULT")[1], 10.0)
+        assert states[-1].policy_paused and "stale" in states[-1].message
+        assert ros_graph.wait_for(lambda: emulator.aperture_mm > 80.0, 10.0), "the gripper opened"
