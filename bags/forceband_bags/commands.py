@@ -89,6 +89,7 @@ def _simulate_dataset(args) -> int:
     try:
         bags = simulate_dataset(args.out, users=args.users, minutes=args.minutes, seed=args.seed,
                                 layout=args.layout, calibration_minutes=args.calibration_minutes,
+                                demonstration_minutes=args.demonstration_minutes,
                                 video_fps=args.video_fps if args.video else 0.0, progress=not args.quiet)
     except SimulationError as error:
         print(f"simulate-dataset: {error}", file=sys.stderr)
@@ -134,21 +135,21 @@ def register(subparsers):
         description="Records /forceband/emg, /forceband/imu, /forceband/fingertip_force and "
         "/camera/image/compressed (plus --extra-topics) into a rosbag2 directory (MCAP by default) with the "
         "session metadata inside. Ctrl-C or SIGTERM finish the bag; after a crash run `forceband bag repair`.")
-    record.add_argument("--out", help="bag directory to create (default: <output-dir>/<user>_<kind>_<time>)")
-    record.add_argument("--output-dir", help="directory for the automatically named bag")
+    record.add_argument("--out", metavar="BAG", help="bag directory to create (default: <output-dir>/<user>_<kind>_<time>)")
+    record.add_argument("--output-dir", metavar="DIR", help="directory for the automatically named bag")
     record.add_argument("--storage", choices=("mcap", "sqlite3"))
     record.add_argument("--extra-topics", nargs="+", metavar="TOPIC", help="more topics to record (any type)")
-    record.add_argument("--duration", dest="duration_s", type=_positive_float, help="stop after this many seconds")
-    record.add_argument("--flush-period", dest="flush_period_s", type=_positive_float,
+    record.add_argument("--duration", dest="duration_s", type=_positive_float, metavar="S", help="stop after this many seconds")
+    record.add_argument("--flush-period", dest="flush_period_s", type=_positive_float, metavar="S",
                         help="seconds between flushes: the most a crash can lose (default 1)")
     record.add_argument("--fsync", action="store_true", help="force each flush to the disk (power-loss safe)")
-    record.add_argument("--user", dest="user_id", help="user id, e.g. user03")
-    record.add_argument("--layout", dest="electrode_layout", help="electrode layout name (anatomical, even)")
+    record.add_argument("--user", dest="user_id", metavar="ID", help="user id, e.g. user03")
+    record.add_argument("--layout", dest="electrode_layout", metavar="NAME", help="electrode layout name (anatomical, even)")
     record.add_argument("--kind", dest="session_kind", choices=("calibration", "demonstration", "pretrain"))
     record.add_argument("--action", help="action category, e.g. pinch_grasp")
     record.add_argument("--gesture", help="gesture type, e.g. 2_finger")
-    record.add_argument("--object", dest="object_name", help="object name")
-    record.add_argument("--weight", dest="object_weight_kg", type=float, help="object weight in kg")
+    record.add_argument("--object", dest="object_name", metavar="NAME", help="object name")
+    record.add_argument("--weight", dest="object_weight_kg", type=float, metavar="KG", help="object weight in kg")
     record.add_argument("--notes", help="free notes")
     record.set_defaults(func=_record)
 
@@ -188,6 +189,8 @@ def register(subparsers):
                           help="demonstration minutes per user and layout (default 10)")
     simulate.add_argument("--calibration-minutes", type=float, default=15.0,
                           help="calibration session per user (default 15, as in the paper; 0 = none)")
+    simulate.add_argument("--demonstration-minutes", type=float, default=0.0,
+                          help="target-task demonstrations per user and layout, without fingertip force (default 0)")
     simulate.add_argument("--out", required=True, help="output directory (created)")
     simulate.add_argument("--seed", type=int, default=0)
     simulate.add_argument("--layout", choices=("anatomical", "even", "both"), default="anatomical",

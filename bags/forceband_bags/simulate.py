@@ -149,7 +149,8 @@ class PlannedSession:
 
 
 def plan_dataset(out, users: int, minutes: float, seed: int = 0, layout: str = "anatomical",
-                 calibration_minutes: float = 15.0, session_minutes: float = SESSION_MINUTES) -> list:
+                 calibration_minutes: float = 15.0, session_minutes: float = SESSION_MINUTES,
+                 demonstration_minutes: float = 0.0) -> list:
     """Every session of the dataset, deterministic in its arguments."""
     from forceband_driver.subject import ACTIONS, GESTURES, LAYOUTS
 
@@ -157,12 +158,13 @@ def plan_dataset(out, users: int, minutes: float, seed: int = 0, layout: str = "
     for name in layouts:
         if name not in LAYOUTS:
             raise SimulationError(f"layout {name!r} unknown: choose anatomical, even or both")
-    if users < 1 or minutes < 0 or calibration_minutes < 0 or not session_minutes > 0:
-        raise SimulationError("users must be >= 1, minutes and calibration minutes >= 0")
-    count = math.ceil(minutes / session_minutes) if minutes > 0 else 0
+    if users < 1 or min(minutes, calibration_minutes, demonstration_minutes) < 0 or not session_minutes > 0:
+        raise SimulationError("users must be >= 1; minutes, calibration and demonstration minutes >= 0")
+    counts = {kind: math.ceil(total / session_minutes) if total > 0 else 0
+              for kind, total in (("pretrain", minutes), ("demonstration", demonstration_minutes))}
     rng = np.random.default_rng(seed)
-    actions = allocate(ACTIONS, count * users * len(layouts), rng)
-    gestures = allocate(GESTURES, count * users * len(layouts), rng)
+    labels = {kind: (allocate(ACTIONS, count * users * len(layouts), rng),
+                     allocate(GESTURES, count * users * len(layouts), rng)) for kind, count in counts.items()}
     plan = []
     for user_index in range(users):
         clock_ns = DATASET_EPOCH_NS + user_index * 86_400 * NS
@@ -171,9 +173,11 @@ def plan_dataset(out, users: int, minutes: float, seed: int = 0, layout: str = "
             sessions = []
             if calibration_minutes > 0:
                 sessions.append(("calibration", "", "", calibration_minutes * 60.0))
-            for number in range(count):
-                duration = min(session_minutes, minutes - number * session_minutes) * 60.0
-                sessions.append(("pretrain", actions.pop(), gestures.pop(), duration))
+            for kind, total in (("pretrain", minutes), ("demonstration", demonstration_minutes)):
+                actions, gestures = labels[kind]
+                for number in range(counts[kind]):
+                    duration = min(session_minutes, total - number * session_minutes) * 60.0
+                    sessions.append((kind, actions.pop(), gestures.pop(), duration))
             for number, (kind, action, gesture, duration) in enumerate(sessions):
                 name = f"{number:02d}_{kind}" + (f"_{action}_{gesture}" if action else "")
                 plan.append(PlannedSession(folder / name, user_index, layout_name, kind, action, gesture, duration,
@@ -182,7 +186,7 @@ def plan_dataset(out, users: int, minutes: float, seed: int = 0, layout: str = "
     return plan
 
 
-def _signals(planned: PlannedSession, user, seed: int):
+def _signals(planned: PlannedSession, user):
     """A session's signals: one protocol for pretrain sessions; the paper's mix for calibration."""
     from forceband_driver.subject import SubjectStream, simulate_session
 
@@ -195,8 +199,9 @@ def _signals(planned: PlannedSession, user, seed: int):
 
 def simulate_dataset(out, users: int = 4, minutes: float = 10.0, seed: int = 0, layout: str = "anatomical",
                      calibration_minutes: float = 15.0, video_fps: float = 0.0, progress: bool = True,
-                     session_minutes: float = SESSION_MINUTES) -> list:
-    """Writes the dataset; returns the bag paths. Refuses to write into an existing non-empty directory."""
+                     session_minutes: float = SESSION_MINUTES, demonstration_minutes: float = 0.0) -> list:
+    """Writes the dataset; returns the bag paths. Refuses to write into an existing non-empty directory.
+    Demonstration sessions have no fingertip-force topic, like target-task demonstrations (paper sec. 3)."""
     from tqdm import tqdm
 
     from forceband_driver.subject import UserProfile
@@ -204,14 +209,14 @@ def simulate_dataset(out, users: int = 4, minutes: float = 10.0, seed: int = 0, 
     out = pathlib.Path(out)
     if out.exists() and any(out.iterdir()):
         raise SimulationError(f"{out} exists and is not empty: choose a new directory")
-    plan = plan_dataset(out, users, minutes, seed, layout, calibration_minutes, session_minutes)
+    plan = plan_dataset(out, users, minutes, seed, layout, calibration_minutes, session_minutes, demonstration_minutes)
     settings = DriverSettings.from_driver_config()
-    bars = tqdm(total=sum(p.duration_s for p in plan) / 60.0, unit="min", desc="simulating", disable=not progress,
+    progress_bar = tqdm(total=sum(p.duration_s for p in plan) / 60.0, unit="min", desc="simulating", disable=not progress,
                 bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} simulated min [{elapsed}<{remaining}]")
     written = []
     for planned in plan:
         user = UserProfile.from_seed(planned.user_index, seed)
-        signals = _signals(planned, user, seed)
+        signals = _signals(planned, user)
         if planned.kind == "calibration":
             action, gesture, object_name, weight = "", "", "", 0.0
             notes = "calibration: the subject's scripted mix of actions and gestures (paper proportions)"
@@ -224,10 +229,11 @@ def simulate_dataset(out, users: int = 4, minutes: float = 10.0, seed: int = 0, 
                                    object_weight_kg=weight, notes=notes)
         planned.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            write_session_bag(planned.path, signals, metadata, planned.start_time_ns, video_fps, settings)
+            write_session_bag(planned.path, signals, metadata, planned.start_time_ns, video_fps, settings,
+                              with_force=planned.kind != "demonstration")
         except RecorderError as error:
             raise SimulationError(str(error)) from error
         written.append(planned.path)
-        bars.update(planned.duration_s / 60.0)
-    bars.close()
+        progress_bar.update(planned.duration_s / 60.0)
+    progress_bar.close()
     return written

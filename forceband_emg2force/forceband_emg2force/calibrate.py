@@ -1,15 +1,18 @@
 """Per-user calibration (paper section 3 and appendix D: ~15 minutes with fingertip sensors).
 
 What changes between users is where the electrodes sit over the muscles, how strongly each channel
-picks them up, and how hard that user presses for a given activation. What does not change is how
-grasps unfold in time. So calibration
-  1. refits the per-channel normalisation statistics on the user's data (channel gains), then
-  2. fine-tunes only the layers that mix channels and map features to newtons: the input stems of both
-     branches (a learned re-mixing of electrodes: electrode shift), the encoders' output LayerNorms and
-     the force head (the user's force scale). The transformer decoder and the deeper convolutions keep
-     their pre-trained weights: 15 minutes of one user is too little to re-learn temporal structure
-     without over-fitting, and those layers are what pre-training on many users bought.
-`trainable: all` fine-tunes everything instead (compared in `forceband ablate`).
+picks them up, how much postural activity each muscle carries, and how hard that user presses for a
+given activation. Calibration therefore
+  1. refits the per-channel EMG scale on the user's data (channel gains; pre-training scaled every
+     user's EMG by their own statistics so the model expects exactly this; IMU statistics stay), then
+  2. fine-tunes, by default, every layer at a learning rate below pre-training (1e-3 vs 2e-3) for a few
+     hundred steps: starting from the pre-trained weights and stopping early is itself the
+     regulariser. We measured the alternative `trainable: input_and_head` (only the input stems of
+     both branches, the encoders' output LayerNorms and the force head; the decoder frozen) on the
+     simulated dataset (first ablation run): held-out MAE 0.381 N against 0.325 N for all layers,
+     as a user's electrode shift and postural pattern change more than a channel re-mix and an
+     output scale can absorb. input_and_head remains the choice for very short calibrations (a few
+     minutes) where fine-tuning everything would over-fit.
 The classical baseline is refitted on the user's data, which is what that method does per user.
 """
 from dataclasses import dataclass
@@ -29,8 +32,8 @@ CALIBRATED_PREFIXES = ("time_encoder.stem.", "time_encoder.norm.", "spectrogram_
 @dataclass
 class CalibrationConfig:
     steps: int = 300
-    learning_rate: float = 3e-3
-    trainable: str = "input_and_head"
+    learning_rate: float = 1e-3
+    trainable: str = "all"
     refit_normalisation: bool = True
     seed: int = 0
     batch_size: int = 16
@@ -66,7 +69,7 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
     users = sorted({r.user_id for r in with_force})
     preprocessor = Preprocessor(model.channel_names, model.preprocessor.filter_config, model.preprocessor.stats)
     if config.refit_normalisation:
-        preprocessor.fit((r.emg, r.imu) for r in with_force)
+        preprocessor = model.preprocessor.with_user_emg_scale((r.emg, r.imu) for r in with_force)
     sampler = WindowSampler(prepare(with_force, preprocessor), model.window, config.seed)
     minutes = sum(r.num_samples for r in with_force) / preprocessor.filter_config.sample_rate / 60.0
     entry = {"stage": "calibrate", "users": users, "minutes": round(minutes, 2), "trainable": config.trainable,

@@ -80,7 +80,7 @@ def _calibrate(args) -> int:
         from forceband_emg2force.data import DatasetError, load_recordings, select
 
         config = CalibrationConfig(steps=args.steps, trainable=args.trainable, threads=args.threads,
-                                   refit_normalisation=not args.keep_normalisation)
+                                   learning_rate=args.learning_rate, refit_normalisation=not args.keep_normalisation)
         model = checkpoint.load(args.model)
         recordings = [r for r in load_recordings(args.data) if r.channel_names == model.channel_names]
         recordings = select(recordings, users={args.user} if args.user else None, with_force=True)
@@ -185,9 +185,10 @@ def register(subparsers):
 
     calibrate = subparsers.add_parser(
         "calibrate", help="adapt a pre-trained checkpoint to one user (the ~15-minute calibration)",
-        description="Refits the per-channel normalisation on the user's calibration sessions and fine-tunes the "
-        "input stems of both branches, the encoders' output norms and the force head (electrode shift, channel "
-        "gain, force scale); the decoder keeps its pre-trained weights. A ridge baseline is refitted.")
+        description="Refits the per-channel normalisation on the user's calibration sessions, then fine-tunes "
+        "the pre-trained model on them at a reduced learning rate (all layers by default; --trainable "
+        "input_and_head only adapts the input stems, encoder norms and force head, for very short calibrations). "
+        "A ridge baseline checkpoint is refitted.")
     calibrate.add_argument("--model", required=True, help="pre-trained checkpoint")
     calibrate.add_argument("--data", required=True, nargs="+", help="the user's calibration bag(s) or a directory")
     calibrate.add_argument("--out", required=True, help="user checkpoint to write")
@@ -195,8 +196,9 @@ def register(subparsers):
     calibrate.add_argument("--kind", default="calibration", choices=("calibration", "pretrain", "any"),
                            help="session_kind to calibrate on (default calibration)")
     calibrate.add_argument("--steps", type=_non_negative_int, default=300, help="fine-tuning steps (default 300)")
-    calibrate.add_argument("--trainable", default="input_and_head", choices=("input_and_head", "all"),
-                           help="which layers to fine-tune (default input_and_head)")
+    calibrate.add_argument("--trainable", default="all", choices=("all", "input_and_head"),
+                           help="which layers to fine-tune (default all)")
+    calibrate.add_argument("--learning-rate", type=float, default=1e-3, help="fine-tuning learning rate (default 1e-3)")
     calibrate.add_argument("--keep-normalisation", action="store_true",
                            help="keep the checkpoint's normalisation statistics instead of refitting them")
     calibrate.add_argument("--threads", type=_positive_int, default=2, help="CPU threads (default 2)")

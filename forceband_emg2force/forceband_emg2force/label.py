@@ -25,6 +25,8 @@ from forceband_emg2force.preprocessing import StreamState
 
 LABEL_CUSTOM_DATA_KEY = "forceband.emg2force_labels"
 IMU_DECODE_CHUNK = 512
+CHUNK_SAMPLES = 250
+"""EMG is preprocessed in runs of about one second: one numpy pass instead of one per 10-sample block."""
 
 
 class LabelError(RuntimeError):
@@ -97,6 +99,7 @@ class StreamLabeler:
         self.batch_windows = batch_windows
         self.imu = _ImuTrack()
         self._waiting = collections.deque()   # EMG blocks waiting for IMU to catch up
+        self._ready = []                       # EMG blocks whose IMU is in, batched for preprocessing
         self._unlabeled = collections.deque()  # processed EMG blocks waiting for their forces
         self._forces = np.zeros((0, 5), np.float32)
         self._fallback_imu = np.asarray(model.preprocessor.stats.imu_mean, np.float32)
@@ -122,27 +125,37 @@ class StreamLabeler:
         self.model.check_channels(names)
         self._waiting.append(_EmgBlock(log_time_ns, stamp, first, rate, samples))
         latest_imu = self.imu.latest_stamp
-        out = []
         while self._waiting:
             block = self._waiting[0]
             end_ns = block.stamp_ns + (block.samples.shape[0] - 1) * 1e9 / block.sample_rate
             if latest_imu is not None and latest_imu < end_ns and len(self._waiting) < 64:
                 break
-            out += self._process(self._waiting.popleft())
-        return out
+            self._ready.append(self._waiting.popleft())
+        if sum(b.samples.shape[0] for b in self._ready) >= CHUNK_SAMPLES:
+            return self._process_ready()
+        return []
 
     def finish(self) -> list:
+        self._ready += self._waiting
+        self._waiting.clear()
+        return self._process_ready() + self._collect(self._blender.finish())
+
+    def _process_ready(self) -> list:
+        """Preprocess the ready blocks in runs of consecutive sample indices (one numpy pass per run)."""
         out = []
-        while self._waiting:
-            out += self._process(self._waiting.popleft())
-        out += self._collect(self._blender.finish())
+        while self._ready:
+            run = [self._ready.pop(0)]
+            while self._ready and self._ready[0].first_sample_index == \
+                    run[-1].first_sample_index + run[-1].samples.shape[0]:
+                run.append(self._ready.pop(0))
+            out += self._process_run(run)
         return out
 
-    def _process(self, block: _EmgBlock) -> list:
+    def _process_run(self, run) -> list:
         out = []
-        count = block.samples.shape[0]
-        if self._expected_index is not None and block.first_sample_index != self._expected_index:
-            missing = block.first_sample_index - self._expected_index
+        first_index = run[0].first_sample_index
+        if self._expected_index is not None and first_index != self._expected_index:
+            missing = first_index - self._expected_index
             self.gaps += 1
             if 0 < missing < self.model.window and self._last_raw is not None:
                 # Hold the last sample through the gap so later samples keep their place on the grid;
@@ -153,13 +166,14 @@ class StreamLabeler:
             else:
                 out += self._collect(self._blender.finish())
                 self._start_stream()
-        period_ns = 1e9 / block.sample_rate
-        times = block.stamp_ns + np.round(np.arange(count) * period_ns).astype(np.int64)
-        imu = self.imu.for_times(times, period_ns, self._fallback_imu)
-        self._unlabeled.append(("write", block))
-        out += self._collect(self._feed(block.samples, imu))
-        self._expected_index = block.first_sample_index + count
-        self._last_raw = block.samples[-1].copy()
+        samples = np.concatenate([b.samples for b in run])
+        times = np.concatenate([b.stamp_ns + np.round(np.arange(b.samples.shape[0]) * 1e9 / b.sample_rate)
+                                .astype(np.int64) for b in run])
+        imu = self.imu.for_times(times, 1e9 / run[0].sample_rate, self._fallback_imu)
+        self._unlabeled.extend(("write", b) for b in run)
+        out += self._collect(self._feed(samples, imu))
+        self._expected_index = first_index + samples.shape[0]
+        self._last_raw = samples[-1].copy()
         return out
 
     def _feed(self, samples: np.ndarray, imu: np.ndarray) -> list:

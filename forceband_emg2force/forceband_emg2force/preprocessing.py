@@ -156,6 +156,16 @@ class Preprocessor:
         )
         return self.stats
 
+    def with_user_emg_scale(self, recordings) -> "Preprocessor":
+        """A copy whose EMG scale is refitted on one user's recordings (electrode contact and gain differ
+        between users) while the IMU statistics stay: accelerations and orientations are physical
+        quantities the same for everyone, and their absolute values (where gravity points) matter."""
+        own = Preprocessor(self.channel_names, self.filter_config)
+        fitted = own.fit(recordings)
+        own.stats = NormalisationStats(emg_scale=fitted.emg_scale, imu_mean=list(self.stats.imu_mean),
+                                       imu_scale=list(self.stats.imu_scale))
+        return own
+
     def to_dict(self) -> dict:
         return {"channel_names": list(self.channel_names), "filter": asdict(self.filter_config),
                 "stats": asdict(self.stats) if self.stats is not None else None}

@@ -5,8 +5,9 @@ Deterministic with a seed: batches are drawn from (seed, step, rank) and dropout
 never stopped. CPU by default; CUDA when present (device: auto); several processes when launched by
 torchrun (DistributedDataParallel, gloo on CPU, nccl on GPUs) with the same script.
 
-Each pre-training user is normalised with their own statistics (the per-user gain is what calibration
-re-estimates for a new user); the checkpoint carries the pooled statistics for cold use.
+Each pre-training user's EMG is scaled by that user's own statistics (the per-user gain is what
+calibration re-estimates for a new user); IMU statistics are pooled (physical units, the same for
+everyone); the checkpoint carries the pooled statistics for cold use.
 """
 import csv
 import math
@@ -117,15 +118,14 @@ def fit_preprocessor(recordings, mains_hz: float) -> Preprocessor:
 
 
 def prepare_per_user(recordings, pooled: Preprocessor, per_user: bool) -> list:
-    """Preprocess each user with statistics fitted on that user's own recordings (or the pooled ones)."""
+    """Preprocess each user with an EMG scale fitted on that user's own recordings (what calibration
+    does for a new user) and the pooled IMU statistics; or everything pooled."""
     if not per_user:
         return prepare(recordings, pooled)
     prepared = []
     for user in sorted({r.user_id for r in recordings}):
         mine = [r for r in recordings if r.user_id == user]
-        own = Preprocessor(pooled.channel_names, pooled.filter_config)
-        own.fit((r.emg, r.imu) for r in mine)
-        prepared += prepare(mine, own)
+        prepared += prepare(mine, pooled.with_user_emg_scale((r.emg, r.imu) for r in mine))
     return prepared
 
 

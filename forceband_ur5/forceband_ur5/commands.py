@@ -67,7 +67,7 @@ def _robot_sim(args) -> int:
     from forceband_driver.schema import TOPIC_FORCE_CONTROLLER_STATE
     from forceband_msgs.msg import ForceControllerState
     from forceband_ur5.nodes.arm_node import ArmNode
-    from forceband_ur5.nodes.force_controller_node import ForceControllerNode
+    from forceband_ur5.nodes.force_controller_node import GIL_SWITCH_INTERVAL_S, ForceControllerNode
     from forceband_ur5.nodes.gripper_node import GripperNode
     from forceband_ur5.nodes.plan_player_node import PlanPlayerNode
     from forceband_ur5.nodes.tip_force_node import TipForceNode
@@ -78,6 +78,7 @@ def _robot_sim(args) -> int:
     if args.object not in OBJECTS:
         print(f"robot-sim: unknown object {args.object!r}; Table-2 objects are {list(OBJECTS)}", file=sys.stderr)
         return 2
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init()
     states, peaks = [], {}
     with UrcapEmulator(object_name=args.object) as emulator:
@@ -142,8 +143,8 @@ def register(subparsers) -> None:
     sim.add_argument("--objects", nargs="+", default=["all"], help="Table-2 object names, or 'all'")
     sim.add_argument("--trials", type=int, default=10, help="trials per object (default 10, as in Table 2)")
     sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--out", type=pathlib.Path, default=pathlib.Path("sim_eval_out"),
-                     help="folder for sim_eval.json and sim_eval_traces.png")
+    sim.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/sim_eval"),
+                     help="folder for sim_eval.json and sim_eval_traces.png (default out/sim_eval)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=_sim_eval)
 

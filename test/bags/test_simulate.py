@@ -11,19 +11,21 @@ from forceband_driver.schema import EVEN_CHANNELS
 def test_cli_writes_a_readable_multi_user_dataset_with_layouts_and_calibration(tmp_path, capsys):
     out = tmp_path / "dataset"
     assert forceband(["simulate-dataset", "--users", "2", "--minutes", "0.5", "--calibration-minutes", "0.25",
-                      "--layout", "both", "--video", "--video-fps", "4", "--out", str(out), "--quiet"]) == 0
+                      "--layout", "both", "--video", "--video-fps", "4", "--demonstration-minutes", "0.1", "--out", str(out),
+                      "--quiet"]) == 0
     bags = find_sessions(out)
     sessions = [read_session(b) for b in bags]
     kinds = {(s.metadata["user_id"], s.metadata["electrode_layout"], s.metadata["session_kind"]) for s in sessions}
     assert kinds == {(u, layout, kind) for u in ("user00", "user01") for layout in ("anatomical", "even")
-                     for kind in ("calibration", "pretrain")}
+                     for kind in ("calibration", "pretrain", "demonstration")}
+    minutes = {"calibration": 0.25, "pretrain": 0.5, "demonstration": 0.1}
     for session in sessions:
-        assert session.valid.all() and session.force is not None and session.frame_index.max() > 0
-        expected = 0.25 * 60 * 250 if session.metadata["session_kind"] == "calibration" else 0.5 * 60 * 250
-        assert session.num_samples == expected
+        demonstration = session.metadata["session_kind"] == "demonstration"
+        assert session.valid.all() and (session.force is None) == demonstration and session.frame_index.max() > 0
+        assert session.num_samples == minutes[session.metadata["session_kind"]] * 60 * 250
         if session.metadata["electrode_layout"] == "even":
             assert session.channel_names == EVEN_CHANNELS
-        if session.metadata["session_kind"] == "pretrain":
+        if session.metadata["session_kind"] != "calibration":
             assert session.metadata["action"] and session.metadata["gesture"] and session.metadata["object_name"]
         quaternion_norm = np.linalg.norm(session.imu[6:10], axis=0)
         np.testing.assert_allclose(quaternion_norm, 1.0, atol=1e-3)
@@ -35,7 +37,7 @@ def test_cli_writes_a_readable_multi_user_dataset_with_layouts_and_calibration(t
 
     assert forceband(["dataset", "stats", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "8 sessions" in printed and "user01" in printed and "thumb" in printed
+    assert "12 sessions" in printed and "user01" in printed and "thumb" in printed
     png = out / "dataset_stats.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
 

@@ -21,7 +21,8 @@ import tempfile
 import threading
 import time
 
-os.environ.setdefault("ROS_DOMAIN_ID", str(101 + os.getpid() % 100))
+# 215..232: safe Linux domain ids that neither the test suite (10..99) nor the other benchmarks (101..200) use.
+os.environ.setdefault("ROS_DOMAIN_ID", str(215 + os.getpid() % 18))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 import numpy as np  # noqa: E402
@@ -134,6 +135,13 @@ def bench_recording(minutes, workdir):
     deadline = time.monotonic() + 60
     while not streams.matched() and time.monotonic() < deadline:
         time.sleep(0.1)
+    time.sleep(1.0)
+    foreign = {topic: node.count_publishers(topic) - 1 for topic in
+               ("/forceband/emg", "/forceband/imu", "/forceband/fingertip_force", "/camera/image/compressed")}
+    if any(foreign.values()):
+        recorder.terminate()
+        raise SystemExit(f"other publishers share ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}: {foreign}; "
+                         "set another ROS_DOMAIN_ID and rerun")
     process = psutil.Process(recorder.pid)
     cpu_start, wall_start = process.cpu_times(), time.monotonic()
     samples_cpu = []

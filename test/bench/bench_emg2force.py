@@ -18,7 +18,6 @@ import argparse
 import os
 import pathlib
 import resource
-import statistics
 import subprocess
 import sys
 import tempfile

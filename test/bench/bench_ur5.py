@@ -1,6 +1,7 @@
 """Robot-side benchmarks: force-controller loop rate and jitter at 100 and 500 Hz (the real
-force_controller_node on a real rclpy executor, fed by a fingertip-force publisher), the cost of one
-controller update, and sim-eval throughput (trials per second).
+force_controller_node on a real rclpy executor, fed by a fingertip-force publisher, and the bare controller
+core on the same deadline loop without ROS, which shows what the OS scheduler alone allows), the cost of one
+controller update, and sim-eval throughput (trials per second). Jitter = |interval - period|.
 
 Run: .venv/bin/python test/bench/bench_ur5.py [--seconds 5]"""
 import argparse
@@ -27,6 +28,36 @@ def controller_update_cost(iterations=20000):
     return (time.perf_counter() - start) / iterations * 1e6
 
 
+def bare_loop(rate_hz: float, seconds: float):
+    """The controller core on absolute deadlines with no ROS: what the OS scheduler alone allows."""
+    from forceband_ur5.controller import ControllerInput, ForceController
+
+    controller = ForceController()
+    period = 1.0 / rate_hz
+    stamps = []
+    next_tick = time.monotonic()
+    end = next_tick + seconds
+    while next_tick < end:
+        now = time.monotonic()
+        stamps.append(now)
+        controller.update(ControllerInput(now, 0.0, 10.0, 5.0, now, 50.0))
+        next_tick += period
+        delay = next_tick - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            next_tick = time.monotonic()
+    return _loop_figures(rate_hz, np.asarray(stamps))
+
+
+def _loop_figures(rate_hz, stamps):
+    intervals = np.diff(stamps)
+    jitter = np.abs(intervals - 1.0 / rate_hz) * 1e3
+    return {"target_hz": rate_hz, "achieved_hz": float(len(intervals) / max(intervals.sum(), 1e-9)),
+            "median_interval_ms": float(np.median(intervals) * 1e3), "p99_jitter_ms": float(np.percentile(jitter, 99)),
+            "ticks": int(len(intervals))}
+
+
 def node_loop(rate_hz: float, seconds: float):
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
@@ -37,6 +68,11 @@ def node_loop(rate_hz: float, seconds: float):
     from forceband_ur5.nodes.force_controller_node import ForceControllerNode
     from forceband_ur5.topics import TOPIC_GRIP_FORCE, TOPIC_GRIPPER_STATE
 
+    import sys
+
+    from forceband_ur5.nodes.force_controller_node import GIL_SWITCH_INTERVAL_S
+
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)   # as force_controller_node's main() does
     context = rclpy.Context()
     rclpy.init(context=context)
     node = ForceControllerNode(context=context, parameter_overrides=[Parameter("rate_hz", value=rate_hz)])
@@ -66,11 +102,7 @@ def node_loop(rate_hz: float, seconds: float):
     node.destroy_node()
     feeder.destroy_node()
     context.try_shutdown()
-    intervals = np.diff(np.asarray(stamps))
-    jitter = np.abs(intervals - 1.0 / rate_hz) * 1e3
-    return {"target_hz": rate_hz, "achieved_hz": float(len(intervals) / max(intervals.sum(), 1e-9)),
-            "median_interval_ms": float(np.median(intervals) * 1e3), "p99_jitter_ms": float(np.percentile(jitter, 99)),
-            "ticks": int(len(intervals))}
+    return _loop_figures(rate_hz, np.asarray(stamps))
 
 
 def sim_eval_throughput(trials=3):
@@ -88,11 +120,22 @@ def sim_eval_throughput(trials=3):
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=5.0, help="measurement time per loop rate")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported")
     args = parser.parse_args()
-    report = {"controller_update_us": controller_update_cost()}
-    report["node_loop"] = [node_loop(rate, args.seconds) for rate in (100.0, 500.0)]
-    report["sim_eval_trials_per_s"] = sim_eval_throughput()
-    print(json.dumps(report, indent=2))
+    runs = []
+    for _ in range(args.repeats):
+        runs.append({"controller_update_us": controller_update_cost(),
+                     "node_loop": {f"{rate:g}_hz": node_loop(rate, args.seconds) for rate in (100.0, 500.0)},
+                     "bare_loop": {f"{rate:g}_hz": bare_loop(rate, args.seconds) for rate in (100.0, 500.0)},
+                     "sim_eval_trials_per_s": sim_eval_throughput()})
+    median = {"controller_update_us": float(np.median([r["controller_update_us"] for r in runs])),
+              **{loop: {key: {field: float(np.median([r[loop][key][field] for r in runs]))
+                              for field in runs[0][loop][key]} for key in runs[0][loop]}
+                 for loop in ("node_loop", "bare_loop")},
+              "sim_eval_trials_per_s": {kind: float(np.median([r["sim_eval_trials_per_s"][kind] for r in runs]))
+                                        for kind in runs[0]["sim_eval_trials_per_s"]},
+              "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
+    print(json.dumps({"median_of_runs": median, "runs": runs}, indent=2))
 
 
 if __name__ == "__main__":

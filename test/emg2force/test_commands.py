@@ -48,3 +48,26 @@ def test_user_errors_are_one_clear_line_and_exit_1(tiny_dataset, tmp_path):
     result = _run("evaluate", "--model", tmp_path / "missing.pt", "--data", tiny_dataset)
     assert result.returncode == 1
     assert "forceband train" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_training_runs_distributed_under_torchrun(tiny_dataset, tmp_path):
+    """DistributedDataParallel with the gloo backend on two CPU processes, launched the documented way."""
+    import socket
+
+    from forceband_emg2force import checkpoint
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    config = tmp_path / "tiny.yaml"
+    config.write_text("model: {d_model: 16, heads: 2, feedforward: 32, decoder_layers: 1}\n"
+                      "training: {steps: 2, batch_size: 2, threads: 1}\n")
+    out = tmp_path / "ddp.pt"
+    result = subprocess.run(
+        [str(FORCEBAND.parent / "torchrun"), "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+         "--master_port", str(port), str(FORCEBAND), "train", "--data", str(tiny_dataset), "--out", str(out),
+         "--config", str(config)],
+        capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    model, state = checkpoint.load(out, with_training_state=True)
+    assert state["step"] == 2 and model.kind == "emg2force"

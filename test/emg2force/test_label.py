@@ -82,3 +82,27 @@ def test_label_with_a_checkpoint_for_other_channels_leaves_no_output(tiny_datase
     with pytest.raises(CheckpointError, match="trained on 8 EMG channels"):
         label_bag(bag, tmp_path / "out", other, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_dropped_emg_block_is_a_gap_not_a_shift(session_bag, tiny_checkpoint, tmp_path):
+    """A copy of the bag with one EMG block removed (as a lossy USB link would): every remaining block
+    still gets its forces, the missing one none, and samples after the gap keep their indices."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    lossy = tmp_path / "lossy"
+    with Reader(session_bag) as reader, Writer(lossy, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        copies = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest)
+                  for c in reader.connections}
+        emg_seen = 0
+        for connection, log_time, raw in reader.messages():
+            if connection.topic == TOPIC_EMG:
+                emg_seen += 1
+                if emg_seen == 150:
+                    continue
+            writer.write(copies[connection.id], log_time, raw)
+    summary = label_bag(lossy, tmp_path / "labeled", checkpoint.load(tiny_checkpoint), progress=False)
+    emg = _blocks(lossy, TOPIC_EMG, EMG_TYPE)
+    forces = _blocks(tmp_path / "labeled", TOPIC_FINGER_FORCES_ESTIMATED, FINGER_FORCES_TYPE)
+    assert summary["gaps"] == 1
+    assert [(f[0], f[1], f[3].shape[0]) for f in forces] == [(e[0], e[1], e[3].shape[0]) for e in emg]
+    assert all(np.all(np.isfinite(f[3])) for f in forces)

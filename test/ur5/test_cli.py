@@ -26,3 +26,13 @@ def test_arm_node_rtde_backend_without_a_robot_explains():
     assert completed.returncode == 2
     assert "cannot connect to the UR controller at 127.0.0.1" in completed.stderr
     assert "Traceback" not in completed.stderr
+
+
+def test_robot_sim_runs_the_node_graph_through_a_pick_squeeze_place():
+    completed = subprocess.run(CLI + ["robot-sim", "--object", "face_wash", "--timeout", "90"],
+                               capture_output=True, text=True, timeout=150)
+    assert completed.returncode == 0, completed.stderr[-2000:]
+    assert "PRE_GRASP paused=1" in completed.stdout and "TRACKING  paused=0" in completed.stdout
+    peaks = dict(item.strip().rsplit(" ", 2)[:2] for item in
+                 completed.stdout.split("peak measured grip force per stage:")[1].strip().split(","))
+    assert float(peaks["squeeze"]) > float(peaks["pick"]) + 3.0, "a squeeze clearly above the hold force"

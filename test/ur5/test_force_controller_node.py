@@ -1,6 +1,7 @@
 """The whole gripper chain on real topics: URCap emulator (a mustard bottle between the jaws) <- TCP ->
-gripper_node, tip_force_node (sim sensors at the reported aperture), force_controller_node, and a stand-in
-policy publishing EndEffectorAction and honouring the pause handshake."""
+gripper_node, tip_force_node (fingertip sensors reading the emulated jaws' force), force_controller_node, and a
+stand-in policy publishing EndEffectorAction and honouring the pause handshake. All nodes share one test process
+on a loaded machine, so the stale-force limit is relaxed to 2 s here (0.1 s in the shipped YAML)."""
 import pytest
 from rclpy.parameter import Parameter
 
@@ -11,14 +12,15 @@ from forceband_ur5.nodes.gripper_node import GripperNode
 from forceband_ur5.nodes.tip_force_node import TipForceNode
 from forceband_ur5.plans import TOP_DOWN_6D
 from forceband_ur5.robotiq.emulator import UrcapEmulator
+from forceband_ur5.tipforce.sources import EmulatorSource
 
 
 def test_pregrasp_pause_then_force_tracking_then_safe_open(ros_graph):
     with UrcapEmulator(object_name="mustard") as emulator:
         ros_graph.add(GripperNode(context=ros_graph.context, parameter_overrides=[
             Parameter("port", value=emulator.port), Parameter("poll_rate_hz", value=100.0)]))
-        tip = ros_graph.add(TipForceNode(context=ros_graph.context, parameter_overrides=[
-            Parameter("backend", value="sim"), Parameter("sim_object", value="mustard")]))
+        tip = ros_graph.add(TipForceNode(source=EmulatorSource(emulator.device, (0, 0, 1, 1)),
+                                         context=ros_graph.context))
         ros_graph.add(ForceControllerNode(context=ros_graph.context, parameter_overrides=[
             Parameter("stale_after_s", value=2.0)]))
         policy = ros_graph.node("policy_probe")
@@ -39,7 +41,7 @@ def test_pregrasp_pause_then_force_tracking_then_safe_open(ros_graph):
         assert resumed.measured_force_n == pytest.approx(5.0, abs=0.8), "resumed at the 5 N pre-grasp force"
         assert ros_graph.wait_for(lambda: (command(0.0, 12.0), abs(states[-1].measured_force_n - 12.0) < 1.0)[1],
                                   15.0)
-        assert emulator.force_n == pytest.approx(12.0, abs=1.5), "the emulated jaws really squeeze 12 N"
+        assert emulator.force_n == pytest.approx(12.0, abs=1.2), "the emulated jaws really squeeze 12 N"
         assert states[-1].target_force_n == pytest.approx(12.0)
 
         tip._stop.set()                                 # the fingertip sensors go silent

@@ -104,17 +104,25 @@ def test_serial_fallback_over_a_pty(ros_graph, line_device):
     assert received[-1].grip_force_n == pytest.approx(2.25)
 
 
+def _errors(source, reads=200):
+    """Error messages of `reads` consecutive reads (the device streams continuously, so older lines still in
+    the pty buffer come first)."""
+    messages = []
+    for _ in range(reads):
+        try:
+            source.read()
+        except SensorError as error:
+            messages.append(str(error))
+    return messages
+
+
 def test_serial_fallback_rejects_garbage_lines(line_device):
     port, lines = line_device
     source = SerialLineSource(port, 4)
     lines[0] = b"\xff\xfeHELLO\n"
-    with pytest.raises(SensorError, match="expected 4 numbers in newtons"):
-        for _ in range(50):
-            source.read()
+    assert any("expected 4 numbers in newtons" in m for m in _errors(source))
     lines[0] = b"1 2 3\n"
-    with pytest.raises(SensorError, match="has 3 values, expected 4"):
-        for _ in range(50):
-            source.read()
+    assert any("has 3 values, expected 4" in m for m in _errors(source))
     source.close()
 
 

@@ -19,9 +19,10 @@ The chain, one module per stage:
              spatial mixture set by where they sit around the forearm (crosstalk); per-user band rotation
              and jitter, channel gains, DC offsets with drift, 50/60 Hz hum with a harmonic, a 1-3 uV noise
              floor and low-frequency motion artifacts from wrist acceleration and roll; fatigue under
-             sustained activity; each session re-dons the band (small rotation, gain, offset changes). The "even" layout's
-             electrodes are evenly spaced, pick up wider, see thumb muscles mostly as tendon and
-             see more of the nuisance muscles, so its channels are more alike and less informative.
+             sustained activity; each session re-dons the band (small rotation, gain and offset changes).
+             The "even" layout's electrodes are evenly spaced, pick up wider, see thumb muscles mostly as
+             tendon and see more of the nuisance muscles, so its channels are more alike and less
+             informative.
   motion   - the wrist IMU: true orientation (with 8-12 Hz tremor), gyroscope equal to the rate between
              consecutive orientations (plus bias and noise), accelerometer = specific force in the sensor frame.
   render   - a simple egocentric RGB frame of table, object, hand and force bars.

@@ -74,6 +74,10 @@ HAND_MASS_KG = 0.45
 WRIST_LEVER_M = 0.08
 """Distance from the wrist joint to the centre of mass of the hand (plus held object)."""
 
+SUPPORT_RAMP_M = (0.07, 0.13)
+"""Wrist heights over which the forearm goes from lying on the table (postural load x 0.05) to held up in
+the air (x 1): the resting forearm carries almost no postural load."""
+
 POSTURAL_TORQUE_REF_NM = 3.0
 """Wrist torque that needs full activation of the postural muscles in this model (well below wrist MVC,
 because the model's postural muscles are only a part of the wrist's muscle mass)."""
@@ -105,6 +109,12 @@ WILD_PRESS_FINGER_WEIGHTS = np.array([0.30, 0.45, 0.15, 0.06, 0.04])
 
 ENSLAVING = 0.12
 """Involuntary force of the neighbours of a pressing finger (shared muscle compartments, Zatsiorsky)."""
+
+HAND_LENGTH_M = 0.09
+"""Wrist to grasp point: the wrist stops this far short of the object along the heading."""
+
+REST_APERTURE_M = 0.05
+"""Relaxed hand: fingers slightly flexed, thumb-index gap about 5 cm."""
 
 HOME_POSITION_M = np.array([0.25, 0.0, 0.06])
 """Wrist position at rest in the world frame (x forward from the body, y left, z up from the table top,
@@ -158,11 +168,17 @@ FORCE_TO_DRIVE = np.array([
 """Muscle drive per unit of normalised finger force (force / MVC). Flexors carry the force; extensors and wrist
 muscles co-contract to stiffen the joints, which is why extensor channels also rise with grip."""
 
+APERTURE_SPEED_REF_MPS = 0.3
+APERTURE_REF_M = 0.1
+ROLL_ACCELERATION_REF_RADS2 = 20.0
+"""Scales of hand opening speed, extra opening and forearm roll acceleration that give one unit of drive in
+OPENING_TO_DRIVE, APERTURE_TO_DRIVE and ROLL_ACCELERATION_TO_DRIVE (brisk but ordinary movements)."""
+
 OPENING_TO_DRIVE = np.array([0.35, 0.45, 0.35, 0.35, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.05, 0.0])
-"""Drive per (aperture speed / 0.3 m/s) while the hand opens: opening is extension without fingertip force."""
+"""Drive per unit of opening speed while the hand opens: opening is extension without fingertip force."""
 
 APERTURE_TO_DRIVE = np.array([0.10, 0.15, 0.10, 0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-"""Drive per (aperture beyond the relaxed hand's / 0.1 m): holding the hand wide open needs sustained extensor
+"""Drive per unit of aperture beyond the relaxed hand's: holding the hand wide open needs sustained extensor
 activity; the relaxed, slightly flexed hand needs none."""
 
 # Postural drive per normalised gravity torque, for the four directions the wrist can be loaded in:
@@ -185,7 +201,7 @@ POSTURE_TO_DRIVE = np.array([
 This is the activity the IMU explains, and what a force model must learn to discount."""
 
 ROLL_ACCELERATION_TO_DRIVE = np.array([0.05, 0.05, 0.05, 0.0, 0.05, 0.10, 0.15, 0.0, 0.08, 0.08, 0.05, 0.35])
-"""Drive per (|forearm roll acceleration| / 20 rad/s^2): twisting and pouring recruit forearm muscles."""
+"""Drive per unit of |forearm roll acceleration|: twisting and pouring recruit forearm muscles."""
 
 ELECTROMECHANICAL_DELAY_S = 0.05
 """sEMG leads the force it produces by ~30-100 ms (excitation-contraction coupling and tendon slack)."""

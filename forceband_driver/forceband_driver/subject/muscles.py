@@ -12,16 +12,12 @@ import numpy as np
 from forceband_driver.schema import SAMPLE_RATE_HZ
 from forceband_driver.subject import constants as k
 from forceband_driver.subject.noise import FilteredNoise
-from forceband_driver.subject.scripts import REST_APERTURE_M
-
-
-SUPPORTED_HEIGHT_M = k.HOME_POSITION_M[2] + 0.01
-"""Up to about the resting height the forearm lies on the table and carries almost no postural load."""
 
 
 def unsupported(wrist_height_m):
     """0.05 for a forearm resting on the table .. 1 for a hand held up in the air."""
-    return np.clip((wrist_height_m - SUPPORTED_HEIGHT_M) / 0.06, 0.05, 1.0)
+    low, high = k.SUPPORT_RAMP_M
+    return np.clip((wrist_height_m - low) / (high - low), 0.05, 1.0)
 
 
 def postural_load(gravity_sensor, carried_mass_kg, wrist_height_m):
@@ -51,10 +47,12 @@ class MuscleModel:
         normalised_force = np.maximum(normalised_force + k.TWITCH_TIME_CONSTANT_S * force_rate, 0.0)
         carried = episode.held * episode.object_weight_kg
         drive = (normalised_force @ k.FORCE_TO_DRIVE.T
-                 + np.maximum(episode.aperture_speed_mps / 0.3, 0)[:, None] * k.OPENING_TO_DRIVE
-                 + (np.maximum(episode.aperture_m - REST_APERTURE_M, 0) / 0.1)[:, None] * k.APERTURE_TO_DRIVE
+                 + np.maximum(episode.aperture_speed_mps / k.APERTURE_SPEED_REF_MPS, 0)[:, None] * k.OPENING_TO_DRIVE
+                 + (np.maximum(episode.aperture_m - k.REST_APERTURE_M, 0) / k.APERTURE_REF_M)[:, None]
+                 * k.APERTURE_TO_DRIVE
                  + postural_load(gravity_sensor, carried, episode.position_m[:, 2]) @ k.POSTURE_TO_DRIVE.T
-                 + np.abs(episode.roll_acceleration_rads2 / 20.0)[:, None] * k.ROLL_ACCELERATION_TO_DRIVE)
+                 + np.abs(episode.roll_acceleration_rads2 / k.ROLL_ACCELERATION_REF_RADS2)[:, None]
+                 * k.ROLL_ACCELERATION_TO_DRIVE)
         # Muscles fire before the force they make: sample the drive one delay ahead (episodes end at rest).
         drive = np.concatenate([drive[self.delay:], np.repeat(drive[-1:], self.delay, axis=0)])
         n = len(drive)

@@ -7,8 +7,7 @@ import cv2
 import numpy as np
 
 from forceband_driver.schema import CONTACT_THRESHOLD_N, FINGERS
-from forceband_driver.subject.constants import OBJECT_WIDTH_M
-from forceband_driver.subject.scripts import HAND_LENGTH_M
+from forceband_driver.subject.constants import HAND_LENGTH_M, OBJECT_WIDTH_M
 
 EYE_M = np.array([-0.08, 0.0, 0.62])
 LOOK_AT_M = np.array([0.42, 0.0, 0.0])

@@ -5,6 +5,9 @@ by minimum-jerk segments (the smooth bell-shaped velocity profile of human reach
 sampled at SAMPLE_RATE_HZ. Grip forces follow the grip-load coupling of human grasping: the thumb balances the
 opposing fingers, the hold level scales with object weight (slip limit times a safety margin) and with the
 inertial load while the object is moved, and soft objects are squeezed harder.
+
+The physiology lives in constants.py; the timing and level ranges written inline in each action function
+below are the choreography of that action (how long a reach or a twist takes, how far an object is lifted).
 """
 from dataclasses import dataclass
 
@@ -17,11 +20,6 @@ from forceband_driver.subject import constants as k
 POSE_FIELDS = ("x", "y", "z", "roll", "pitch", "yaw", "aperture")
 """The keyframed pose: wrist position (m, world), forearm roll/pitch/yaw (rad), hand aperture (m)."""
 
-HAND_LENGTH_M = 0.09
-"""Wrist to grasp point: the wrist stops this far short of the object along the heading."""
-
-REST_APERTURE_M = 0.05
-"""Relaxed hand: fingers slightly flexed, thumb-index gap about 5 cm."""
 
 
 @dataclass
@@ -83,7 +81,7 @@ class _Builder:
         self.weight = k.OBJECTS[object_name]
         self.width = k.OBJECT_WIDTH_M[object_name]
         self.stiffness = k.OBJECT_STIFFNESS[object_name]
-        home = dict(zip(POSE_FIELDS, (*k.HOME_POSITION_M, 0.0, 0.0, 0.0, REST_APERTURE_M)))
+        home = dict(zip(POSE_FIELDS, (*k.HOME_POSITION_M, 0.0, 0.0, 0.0, k.REST_APERTURE_M)))
         self.key_times = [0.0]
         self.key_poses = [home]
         self.grips = []
@@ -134,11 +132,11 @@ class _Builder:
         share[0] = 1.0
         return share
 
-    def hold_level(self, lifted, factor=1.0):
+    def hold_level(self, lifted):
         """Thumb force to hold this object: slip limit x margin when lifted, plus a deformation squeeze."""
         slip = k.GRIP_SAFETY_MARGIN * self.weight * k.GRAVITY_MPS2 / (2 * k.FRICTION_COEFFICIENT) if lifted else 0.0
         squeeze = self.rng.uniform(1.0, 2.8) + (1 - self.stiffness) * self.rng.uniform(0.5, 3.0)
-        return self.capped(self.user.grip_style * factor * (slip + squeeze))
+        return self.capped(self.user.grip_style * (slip + squeeze))
 
     def capped(self, thumb_force):
         """Keeps a thumb force level within comfortable manipulation forces (and above the touch level)."""
@@ -147,7 +145,7 @@ class _Builder:
     def grasp_target(self, x, y, z):
         """Wrist position and heading that put the grasp point on (x, y, z)."""
         yaw = float(np.arctan2(y, x) * 0.6)
-        return dict(x=x - HAND_LENGTH_M * np.cos(yaw), y=y - HAND_LENGTH_M * np.sin(yaw), z=z, yaw=yaw)
+        return dict(x=x - k.HAND_LENGTH_M * np.cos(yaw), y=y - k.HAND_LENGTH_M * np.sin(yaw), z=z, yaw=yaw)
 
     def reach(self, target, roll):
         """Transport the hand while pre-shaping the aperture beyond the object width (peak at ~60 %)."""
@@ -162,7 +160,7 @@ class _Builder:
     def retract(self):
         self.move(self.duration(0.15, 0.3), aperture=self.width + self.rng.uniform(0.015, 0.03))
         self.move(self.duration(0.7, 1.2), x=k.HOME_POSITION_M[0], y=k.HOME_POSITION_M[1],
-                  z=k.HOME_POSITION_M[2], roll=0.0, pitch=0.0, yaw=0.0, aperture=REST_APERTURE_M)
+                  z=k.HOME_POSITION_M[2], roll=0.0, pitch=0.0, yaw=0.0, aperture=k.REST_APERTURE_M)
 
     def grip(self, level_keys, share=None, carries_load=False):
         """Adds a contact event from (seconds from now, level) keys; the last level should be 0."""
@@ -355,7 +353,7 @@ def _sample(b) -> Episode:
 
     # The object sits where the grasp point was while held; before the first grasp where it is picked up,
     # after a release where it was put down.
-    grasp_point = position + HAND_LENGTH_M * np.stack([np.cos(euler[:, 2]), np.sin(euler[:, 2]), np.zeros(n)], 1)
+    grasp_point = position + k.HAND_LENGTH_M * np.stack([np.cos(euler[:, 2]), np.sin(euler[:, 2]), np.zeros(n)], 1)
     last_held = np.maximum.accumulate(np.where(held, np.arange(n), -1))
     first_held = np.flatnonzero(held)[0] if held.any() else n - 1
     object_position = grasp_point[np.where(last_held >= 0, last_held, first_held)]

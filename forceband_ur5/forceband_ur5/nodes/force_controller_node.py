@@ -15,6 +15,9 @@ from forceband_ur5.topics import TOPIC_GRIP_FORCE, TOPIC_GRIPPER_COMMAND, TOPIC_
 
 NODE_NAME = "force_controller_node"
 MIN_RATE_HZ = 100.0
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""The control thread competes for the GIL with the executor's callbacks; Python's default 5 ms switch
+interval alone costs up to 5 ms per tick (test/bench/bench_ur5.py measures the difference)."""
 
 
 def _seconds(stamp) -> float:
@@ -111,4 +114,7 @@ class ForceControllerNode(Node):
 
 
 def main(args=None) -> int:
+    import sys
+
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     return run_node(ForceControllerNode, NODE_NAME, args)

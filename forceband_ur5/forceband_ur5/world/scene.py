@@ -74,7 +74,6 @@ class PickPlaceWorld:
         self.dropped = False
         self.crushed = False
         self.max_object_z = 0.0
-        self.peak_force_n = 0.0
         self._slip_m = 0.0
         self._slip_speed = 0.0
         self._fall_speed = 0.0
@@ -90,8 +89,8 @@ class PickPlaceWorld:
         horizontal = float(np.linalg.norm(self.tcp.position[:2] - self.object_xy))
         height = self.tcp.position[2] - self.object_z
         if horizontal < GRASP_ZONE_M and height < GRASP_HEIGHT_M + GRASP_ZONE_M:
-            clearance_mm = self.gripper.aperture_mm - self.obj.contact_width_mm
-            if clearance_mm < 2000.0 * abs(self.conditions.pose_error_m):
+            clearance_per_side_mm = 0.5 * (self.gripper.aperture_mm - self.obj.contact_width_mm)
+            if clearance_per_side_mm < 1000.0 * abs(self.conditions.pose_error_m):
                 self.missed = True
                 return
             self.engaged = True
@@ -141,7 +140,6 @@ class PickPlaceWorld:
         self._update_engagement()
         if self.engaged:
             force = self.gripper.step(dt, self._object_force)
-            self.peak_force_n = max(self.peak_force_n, force)
             if force > self.obj.crush_force_n:
                 self.crushed = True
             self._carry(dt, force)
