@@ -1,20 +1,16 @@
 """The `forceband` subcommands of the bags package: record, replay, bag (repair/info),
 simulate-dataset and dataset (stats). Heavy imports (rclpy, numpy) happen inside the handlers."""
 import argparse
+import json
 import pathlib
 import sys
 
 
 def _ros_param(name, value) -> list:
-    if isinstance(value, (list, tuple)):
-        text = "[" + ",".join(f"'{v}'" for v in value) + "]"
-    elif isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, str):
-        text = f"'{value}'"
-    else:
-        text = str(value)
-    return ["-p", f"{name}:={text}"]
+    """`-p name:=value` with the value as YAML (JSON is YAML), so quotes and commas in notes survive."""
+    if isinstance(value, tuple):
+        value = list(value)
+    return ["-p", f"{name}:={json.dumps(value)}"]
 
 
 def _record(args) -> int:
@@ -29,7 +25,7 @@ def _record(args) -> int:
         argv += _ros_param("output_dir", args.output_dir)
     if args.extra_topics:
         argv += _ros_param("extra_topics", args.extra_topics)
-    for name in ("storage", "flush_period_s", "duration_s", "user_id", "electrode_layout", "session_kind",
+    for name in ("storage", "flush_period_s", "report_period_s", "duration_s", "user_id", "electrode_layout", "session_kind",
                  "action", "gesture", "object_name", "object_weight_kg", "notes"):
         if getattr(args, name) is not None:
             argv += _ros_param(name, getattr(args, name))
@@ -142,6 +138,8 @@ def register(subparsers):
     record.add_argument("--duration", dest="duration_s", type=_positive_float, metavar="S", help="stop after this many seconds")
     record.add_argument("--flush-period", dest="flush_period_s", type=_positive_float, metavar="S",
                         help="seconds between flushes: the most a crash can lose (default 1)")
+    record.add_argument("--report-period", dest="report_period_s", type=_positive_float, metavar="S",
+                        help="seconds between per-topic count/gap reports on /diagnostics (default 2)")
     record.add_argument("--fsync", action="store_true", help="force each flush to the disk (power-loss safe)")
     record.add_argument("--user", dest="user_id", metavar="ID", help="user id, e.g. user03")
     record.add_argument("--layout", dest="electrode_layout", metavar="NAME", help="electrode layout name (anatomical, even)")

@@ -9,6 +9,7 @@ import numpy as np
 
 from forceband_bags.typestore import (COMPRESSED_IMAGE_TYPE, EMG_TYPE, FINGER_FORCES_TYPE, IMU_TYPE,
                                       forceband_typestore)
+from forceband_driver.schema import FRAME_IMU
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 _IMU_DOUBLES = 37
@@ -65,7 +66,7 @@ def _imu_doubles_offset(frame_id_length: int) -> int:
     return 4 + (after_string + 7) // 8 * 8
 
 
-def encode_imu_samples(stamps_ns, accel, gyro, quat_wxyz, frame_id="imu_link") -> list:
+def encode_imu_samples(stamps_ns, accel, gyro, quat_wxyz, frame_id=FRAME_IMU) -> list:
     """One sensor_msgs/Imu per sample, vectorised: stamps (n,), accel/gyro (n, 3), quat (n, 4) wxyz.
     Covariances stay zero ("unknown"), as imu_node publishes them."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)

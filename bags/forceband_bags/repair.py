@@ -11,6 +11,7 @@ import json
 import pathlib
 import shutil
 import sqlite3
+import struct
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
@@ -93,7 +94,7 @@ def _salvage_mcap(path: pathlib.Path, salvage: Salvage):
                         record.metadata.get("offered_qos_profiles", ""))
                 elif isinstance(record, Message) and record.channel_id in salvage.topics:
                     salvage.messages.append((record.channel_id, record.log_time, bytes(record.data)))
-        except (McapError, EOFError, ValueError, IndexError) as error:
+        except (McapError, EOFError, ValueError, IndexError, struct.error) as error:
             salvage.stopped_early = f"{path.name}: stopped at a truncated or damaged record ({error})"
 
 

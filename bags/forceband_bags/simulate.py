@@ -17,8 +17,8 @@ from forceband_bags import messages
 from forceband_bags.recorder import BagRecorder, RecorderError
 from forceband_bags.session import SessionMetadata
 from forceband_bags.typestore import COMPRESSED_IMAGE_TYPE, EMG_TYPE, FINGER_FORCES_TYPE, IMU_TYPE
-from forceband_driver.schema import (SAMPLE_RATE_HZ, TOPIC_CAMERA, TOPIC_EMG, TOPIC_FINGERTIP_FORCE,
-                                     TOPIC_IMU)
+from forceband_driver.schema import (FRAME_CAMERA, FRAME_EMG, FRAME_FINGERTIPS, FRAME_IMU, SAMPLE_RATE_HZ,
+                                     TOPIC_CAMERA, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU)
 
 NS = 1_000_000_000
 DATASET_EPOCH_NS = 1_767_225_600 * NS
@@ -27,9 +27,6 @@ SESSION_MINUTES = 2.0
 """Length of one simulated demonstration session; the action/gesture mix is spread over sessions."""
 TRANSPORT_DELAY_NS = 2_000_000
 """Bag log time = sample stamp + a USB-like delay, as a live recorder would receive it."""
-EMG_FRAME_ID, IMU_FRAME_ID, FORCE_FRAME_ID, CAMERA_FRAME_ID = (
-    "forceband_emg", "forceband_imu", "forceband_fingertips", "forceband_camera")
-"""The frame ids cyton_node, imu_node (default), fingertip_force_node and camera_node stamp."""
 
 
 class SimulationError(RuntimeError):
@@ -80,7 +77,7 @@ def write_session_bag(path, signals, metadata: SessionMetadata, start_time_ns: i
     count = emg.shape[0]
     period_ns = NS / signals.sample_rate
     stamps = start_time_ns + np.rint(np.arange(count) * period_ns).astype(np.int64)
-    imu_raw = messages.encode_imu_samples(stamps, accel, gyro, orientation, frame_id=IMU_FRAME_ID)
+    imu_raw = messages.encode_imu_samples(stamps, accel, gyro, orientation, frame_id=FRAME_IMU)
     frame_count = int(count / signals.sample_rate * video_fps) if video_fps else 0
     frame_samples = np.minimum(np.rint(np.arange(frame_count) * signals.sample_rate / max(video_fps, 1e-9)),
                                count - 1).astype(np.int64)
@@ -110,15 +107,15 @@ def write_session_bag(path, signals, metadata: SessionMetadata, start_time_ns: i
                 arrival = int(stamps[stop - 1]) + TRANSPORT_DELAY_NS
                 if topic == TOPIC_EMG:
                     data = messages.encode_emg_block(stamps[start], start, signals.channel_names, emg[start:stop],
-                                                     signals.sample_rate, EMG_FRAME_ID)
+                                                     signals.sample_rate, FRAME_EMG)
                 else:
                     data = messages.encode_force_block(stamps[start], start, force[start:stop], signals.sample_rate,
-                                                       FORCE_FRAME_ID)
+                                                       FRAME_FINGERTIPS)
                 recorder.write(topic, arrival, data)
         while next_frame < frame_count and frame_samples[next_frame] < stop:
             stamp = int(stamps[frame_samples[next_frame]])
             jpeg = encode_jpeg(render_frame(signals, int(frame_samples[next_frame])))
-            recorder.write(TOPIC_CAMERA, stamp + TRANSPORT_DELAY_NS, messages.encode_jpeg(stamp, jpeg, CAMERA_FRAME_ID))
+            recorder.write(TOPIC_CAMERA, stamp + TRANSPORT_DELAY_NS, messages.encode_jpeg(stamp, jpeg, FRAME_CAMERA))
             next_frame += 1
     return recorder.close()
 

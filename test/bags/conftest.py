@@ -67,3 +67,19 @@ def bags():
     """The helpers above, for tests (pytest's importlib mode does not let tests import conftest)."""
     return types.SimpleNamespace(write_bag=write_bag, known_signals=known_signals, START_NS=START_NS,
                                  PERIOD_NS=PERIOD_NS)
+
+
+@pytest.fixture
+def recorder_counts(ros_graph):
+    """Latest per-topic message counts the recorder node reports on /diagnostics (a live dict)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    counts = {}
+
+    def on_diagnostics(array):
+        for status in array.status:
+            if status.name.startswith("recorder: "):
+                values = {kv.key: kv.value for kv in status.values}
+                counts[status.name.split(": ", 1)[1]] = int(values["count"])
+    ros_graph.node("diagnostics_listener").create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
+    return counts

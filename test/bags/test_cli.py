@@ -17,27 +17,42 @@ def test_help_lists_the_commands():
     assert "repair" in _run("bag", "--help").stdout
 
 
-def test_record_for_a_duration_then_inspect(tmp_path, ros_graph):
-    from forceband_driver.ros_common import STREAM_QOS
-    from forceband_msgs.msg import EmgSamples
+def test_record_extra_topics_then_inspect(tmp_path, ros_graph, recorder_counts):
+    import signal
 
-    bag = tmp_path / "cli_bag"
-    process = subprocess.Popen([FORCEBAND, "record", "--out", str(bag), "--duration", "5", "--user", "user09",
-                                "--kind", "pretrain", "--action", "pour", "--object", "kettle", "--weight", "1.2",
-                                "--notes", "cli test"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    from forceband_driver.ros_common import STREAM_QOS
+    from forceband_msgs.msg import EmgSamples, FingerForces
+
     node = ros_graph.node("cli_publisher")
-    publisher = node.create_publisher(EmgSamples, "/forceband/emg", STREAM_QOS)
-    assert ros_graph.wait_for(lambda: publisher.get_subscription_count() > 0, 30)
-    for k in range(5):
-        publisher.publish(EmgSamples(sample_rate=250.0, first_sample_index=10 * k + (20 if k >= 3 else 0),
-                                     num_samples=10, channel_names=["a"], data=[0.0] * 10))
-    output, _ = process.communicate(timeout=60)
+    emg = node.create_publisher(EmgSamples, "/forceband/emg", STREAM_QOS)
+    estimated = node.create_publisher(FingerForces, "/forceband/finger_forces", STREAM_QOS)
+    bag = tmp_path / "cli_bag"
+    process = subprocess.Popen([FORCEBAND, "record", "--out", str(bag), "--user", "user09", "--kind", "pretrain",
+                                "--action", "pour", "--object", "kettle", "--weight", "1.2",
+                                "--notes", "it's a \"cli\" test, with commas",
+                                "--extra-topics", "/forceband/finger_forces", "--report-period", "0.2"],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert ros_graph.wait_for(lambda: emg.get_subscription_count() > 0 and
+                                  estimated.get_subscription_count() > 0, 30)
+        for k in range(5):
+            emg.publish(EmgSamples(sample_rate=250.0, first_sample_index=10 * k + (20 if k >= 3 else 0),
+                                   num_samples=10, channel_names=["a"], data=[0.0] * 10))
+        estimated.publish(FingerForces(sample_rate=250.0, num_samples=1, force=[1.0] * 5))
+        assert ros_graph.wait_for(lambda: recorder_counts.get("/forceband/emg") == 5
+                                  and recorder_counts.get("/forceband/finger_forces") == 1, 30), recorder_counts
+    finally:
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=60)
     assert process.returncode == 0, output
     assert "first_sample_index jumped from 30 to 50" in output
     info = _run("bag", "info", str(bag))
     assert info.returncode == 0
     assert "user09" in info.stdout and "kettle" in info.stdout and "1.2" in info.stdout
+    assert "notes: it's a \"cli\" test, with commas" in info.stdout
     assert "/forceband/emg: 1 gaps, 20 samples" in info.stdout
+    assert any(line.split()[0] == "/forceband/finger_forces" and line.split()[-1] == "1"
+               for line in info.stdout.splitlines() if line.strip())
     assert "nothing to repair" in _run("bag", "repair", str(bag)).stdout
 
 

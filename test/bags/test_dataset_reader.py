@@ -209,3 +209,19 @@ def test_indexed_mcap_fast_path_matches_rosbags_iteration(tmp_path, bags):
     assert set(fast) == topics
     for topic in topics:
         assert fast[topic][1] == slow[topic], topic
+
+
+@pytest.mark.parametrize("keep", [0.05, 0.31, 0.5, 0.77, 0.999])
+def test_recovery_at_any_truncation_point(tmp_path, bags, keep):
+    bags.write_bag(tmp_path / "bag", n=2000, flush_period_s=1e-9)
+    (tmp_path / "bag" / "metadata.yaml").unlink()
+    mcap_file = next((tmp_path / "bag").glob("*.mcap"))
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: int(len(data) * keep)])
+    try:
+        session = read_session(tmp_path / "bag", recover=True)
+    except DatasetError as error:
+        assert "no EMG" in str(error)           # cut before the first EMG block
+        return
+    emg, _, _ = bags.known_signals(2000)
+    np.testing.assert_array_equal(session.emg, emg.T[:, :session.num_samples])

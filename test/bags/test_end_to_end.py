@@ -9,15 +9,19 @@ from rosbags.rosbag2 import Reader
 
 from forceband_bags.dataset import read_session
 from forceband_bags.messages import decode_imu_samples
+from forceband_bags.typestore import forceband_typestore
 from forceband_driver.cyton import protocol
 from forceband_driver.emulators.factory import make_emulator, subject_stream
 from forceband_driver.emulators.pty_device import Faults
 from forceband_driver.fsr.calibration import FsrCalibration
 from forceband_driver.mcu.framing import imu_counts_to_si, imu_si_to_counts
 from forceband_driver.ros_common import STREAM_QOS, config_file
-from forceband_driver.schema import SAMPLE_RATE_HZ, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU
+from forceband_driver.schema import (FRAME_CAMERA, FRAME_EMG, FRAME_FINGERTIPS, FRAME_IMU, SAMPLE_RATE_HZ,
+                                     TOPIC_CAMERA, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU)
 
 SECONDS = 3.0
+FRAME_OF = {TOPIC_EMG: FRAME_EMG, TOPIC_IMU: FRAME_IMU, TOPIC_FINGERTIP_FORCE: FRAME_FINGERTIPS,
+            TOPIC_CAMERA: FRAME_CAMERA}
 
 
 def _listen(ros_graph):
@@ -104,6 +108,9 @@ def test_emulators_drivers_recorder_reader(tmp_path, ros_graph):
     # Every IMU sample the board sent, once and in order, from its first one.
     with Reader(tmp_path / "e2e") as bag:
         imu_raw = [data for _, _, data in bag.messages([c for c in bag.connections if c.topic == TOPIC_IMU])]
+        firsts = {c.topic: forceband_typestore().deserialize_cdr(data, c.msgtype).header.frame_id
+                  for c, _, data in bag.messages() if c.topic in FRAME_OF}
+    assert firsts == FRAME_OF, "simulated bags (forceband_bags.simulate) stamp these frame ids too"
     stamps, imu_values = decode_imu_samples(imu_raw)
     imu_slots = np.asarray(emulators["imu"].sent_slots[:len(stamps)])
     assert np.all(np.diff(stamps) > 0) and np.all(np.diff(imu_slots) == 1)

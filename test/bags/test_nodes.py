@@ -88,22 +88,6 @@ def _recorder_process(bag, extra=()):
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _recorded_counts(ros_graph):
-    """Latest per-topic message counts from the recorder's /diagnostics."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    counts = {}
-
-    def on_diagnostics(array):
-        for status in array.status:
-            if status.name.startswith("recorder: "):
-                values = {kv.key: kv.value for kv in status.values}
-                counts[status.name.split(": ", 1)[1]] = int(values["count"])
-    node = ros_graph.node("diagnostics_listener")
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
-    return counts
-
-
 def _stop(process, how):
     process.send_signal(how)
     try:
@@ -128,12 +112,12 @@ def _check_stream(session, blocks_min, unflushed_tail=0):
 
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT])
-def test_recorder_process_stopped_cleanly_leaves_a_complete_bag(tmp_path, ros_graph, how):
+def test_recorder_process_stopped_cleanly_leaves_a_complete_bag(tmp_path, ros_graph, recorder_counts, how):
     bag = tmp_path / "session"
     process = _recorder_process(bag)
     try:
         publisher = StreamPublisher(ros_graph)
-        counts = _recorded_counts(ros_graph)
+        counts = recorder_counts
         assert ros_graph.wait_for(publisher.matched, 30), "recorder never subscribed"
         for _ in range(50):
             publisher.publish_block()
@@ -151,12 +135,12 @@ def test_recorder_process_stopped_cleanly_leaves_a_complete_bag(tmp_path, ros_gr
     assert len(session.frame_stamps_ns) == 13 and session.frame_index[0] == 0
 
 
-def test_recorder_killed_keeps_what_was_flushed(tmp_path, ros_graph):
+def test_recorder_killed_keeps_what_was_flushed(tmp_path, ros_graph, recorder_counts):
     bag = tmp_path / "killed"
     process = _recorder_process(bag)
     publisher = StreamPublisher(ros_graph, video=False)
     try:
-        counts = _recorded_counts(ros_graph)
+        counts = recorder_counts
         assert ros_graph.wait_for(publisher.matched, 30), "recorder never subscribed"
         publisher.start()
         assert ros_graph.wait_for(lambda: counts.get("/forceband/emg", 0) >= 40, 60), counts

@@ -126,8 +126,11 @@ def test_unplugged_cyton_is_reported_reconnected_and_the_gap_accounted(ros_graph
                               and received[-1].first_sample_index > 1500, 20.0)
     errors = [s for s in statuses(diagnostics, "cyton_node: connection") if s.level == DiagnosticStatus.ERROR]
     assert errors and str(emulator.link.path) in errors[0].message
-    starts = np.array([m.first_sample_index for m in received])
-    sizes = np.array([m.num_samples for m in received])
+    node.trigger_deactivate()
+    time.sleep(0.3)
+    messages = list(received)
+    starts = np.array([m.first_sample_index for m in messages])
+    sizes = np.array([m.num_samples for m in messages])
     jumps = np.flatnonzero(starts[1:] != starts[:-1] + sizes[:-1])
     assert len(jumps) == 1
     after = jumps[0] + 1
@@ -194,10 +197,14 @@ def test_emg_imu_and_force_stamps_line_up_within_one_sample_period(ros_graph, em
     received = {kind: subscribe(ros_graph, *topics[kind]) for kind in NODE_CLASSES}
     nodes = {kind: start_node(ros_graph, kind, emulators[kind].link.path) for kind in NODE_CLASSES}
     assert ros_graph.wait_for(lambda: len(received["imu"]) >= 4 * SAMPLE_RATE_HZ, 20.0)
+    for node in nodes.values():
+        node.trigger_deactivate()
+    time.sleep(0.3)
     period_ns = 1e9 / SAMPLE_RATE_HZ
     stamps_by_slot = {}
     for kind, messages in received.items():
         emulator = emulators[kind]
+        messages = list(messages)
         if kind == "imu":
             indices = np.arange(len(messages))
             stamps = np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in messages])
@@ -220,5 +227,3 @@ def test_emg_imu_and_force_stamps_line_up_within_one_sample_period(ros_graph, em
     assert len(common) > 20
     spread = np.array([np.ptp([stamps_by_slot[kind][slot] for kind in NODE_CLASSES]) for slot in common])
     assert np.percentile(spread, 95) < period_ns
-    for node in nodes.values():
-        node.trigger_deactivate()

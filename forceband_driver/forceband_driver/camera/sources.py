@@ -76,8 +76,8 @@ class VideoFileSource:
 
 
 class SyntheticSource:
-    """The synthetic subject's egocentric view, following its endless scripted activity (SubjectStream),
-    so emulated sessions have video that matches the hand."""
+    """The synthetic subject's egocentric view of its endless scripted activity (SubjectStream): with the
+    emulators' user and seed it shows the same activity, though not frame-locked to their epoch."""
 
     paced_by_device = False
 

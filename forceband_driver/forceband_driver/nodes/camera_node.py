@@ -12,7 +12,7 @@ from sensor_msgs.msg import CompressedImage
 
 from forceband_driver.camera import CameraError, encode_jpeg, open_source
 from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, config_file, spin
-from forceband_driver.schema import TOPIC_CAMERA
+from forceband_driver.schema import FRAME_CAMERA, TOPIC_CAMERA
 
 NODE_NAME = "camera_node"
 
@@ -26,7 +26,7 @@ class CameraNode(Node):
         self.declare_parameter("height", 480, describe("frame height (pixels)"))
         self.declare_parameter("fps", 30.0, describe("frames per second (a file's own rate wins)"))
         self.declare_parameter("jpeg_quality", 85, describe("JPEG quality 1..100"))
-        self.declare_parameter("frame_id", "forceband_camera", describe("frame of the egocentric camera"))
+        self.declare_parameter("frame_id", FRAME_CAMERA, describe("frame of the egocentric camera"))
         self.declare_parameter("loop", True, describe("restart a video file at its end"))
         self.declare_parameter("user_index", 0, describe("synthetic source: which simulated user"))
         self.declare_parameter("seed", 0, describe("synthetic source: activity seed"))
