@@ -46,9 +46,10 @@ class RosGraph:
         return predicate()
 
     def close(self):
-        self.executor.shutdown(timeout_sec=2.0)
         for node in self._nodes:
+            self.executor.remove_node(node)
             node.destroy_node()
+        self.executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
         self._thread.join(timeout=2.0)
 

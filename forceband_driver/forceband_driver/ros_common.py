@@ -80,3 +80,24 @@ def spin(node_factory, args=None) -> int:
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def run_node(node_factory, package: str, node_name: str, args=None, user_errors=()) -> int:
+    """The console_scripts entry of every ForceBand node, i.e. what `ros2 run` starts.
+
+    The node's YAML (config/<node>.yaml) is loaded first and the user's own --ros-args after it, so a
+    `-p name:=value` or another --params-file overrides the file. A user error (a rejected parameter,
+    or one of `user_errors`: a missing device, checkpoint or bag) ends with its reason and exit code 2,
+    never a traceback."""
+    from rclpy.exceptions import ParameterException
+
+    defaults = config_file(package, node_name)
+    argv = list(sys.argv if args is None else args)
+    argv[1:1] = ["--ros-args", "--params-file", str(defaults), "--"]
+    try:
+        return spin(node_factory, argv)
+    except ParameterException as error:
+        print(f"{node_name}: bad parameter: {error}. See {defaults} for the expected types", file=sys.stderr)
+    except tuple(user_errors) as error:
+        print(f"{node_name}: {error}", file=sys.stderr)
+    return 2

@@ -12,7 +12,7 @@ from rclpy.node import Node
 from forceband_bags.recorder import STORAGES, STREAM_TOPIC_TYPES, BagRecorder, RecorderError, default_bag_name
 from forceband_bags.ros_types import message_class
 from forceband_bags.session import SessionMetadata, SessionMetadataError
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, config_file, spin
+from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
 
 NODE_NAME = "recorder"
 SESSION_PARAMETERS = ("user_id", "electrode_layout", "session_kind", "action", "gesture", "object_name",
@@ -136,19 +136,10 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    import sys
-
-    argv = list(sys.argv if args is None else args)
-    if "--ros-args" not in argv:
-        argv += ["--ros-args", "--params-file", str(config_file("forceband_bags", NODE_NAME))]
     created = []
 
     def make_node():
         created.append(RecorderNode())
         return created[-1]
-    try:
-        code = spin(make_node, args=argv)
-    except RecorderError as error:
-        print(f"recorder: {error}", file=sys.stderr)
-        return 1
+    code = run_node(make_node, "forceband_bags", NODE_NAME, args, user_errors=(RecorderError,))
     return 1 if created and created[0].failure else code

@@ -1,6 +1,5 @@
 """ROS shell of replay: publishes a bag's topics (raw CDR, original types) with their recorded timing,
 so every downstream node runs on a recorded session exactly as on the band."""
-import sys
 import threading
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -10,7 +9,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from forceband_bags.replay import BagPlayback, ReplayError
 from forceband_bags.ros_types import message_class
 from forceband_bags.session import SESSION_TOPIC
-from forceband_driver.ros_common import STREAM_QOS, config_file, spin
+from forceband_driver.ros_common import STREAM_QOS, run_node
 
 NODE_NAME = "replay"
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -70,11 +69,4 @@ class ReplayNode(Node):
 
 
 def main(args=None) -> int:
-    argv = list(sys.argv if args is None else args)
-    if "--ros-args" not in argv:
-        argv += ["--ros-args", "--params-file", str(config_file("forceband_bags", NODE_NAME))]
-    try:
-        return spin(ReplayNode, args=argv)
-    except ReplayError as error:
-        print(f"replay: {error}", file=sys.stderr)
-        return 1
+    return run_node(ReplayNode, "forceband_bags", NODE_NAME, args, user_errors=(ReplayError,))

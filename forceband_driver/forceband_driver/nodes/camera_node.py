@@ -2,7 +2,6 @@
 camera, a video file or the synthetic subject, stamped on the host clock when the frame is captured.
 Capture runs in a thread (never in a timer), so a slow camera cannot stall the executor.
 Parameters: config/camera_node.yaml."""
-import sys
 import threading
 import time
 
@@ -11,7 +10,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage
 
 from forceband_driver.camera import CameraError, encode_jpeg, open_source
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, config_file, spin
+from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
 from forceband_driver.schema import FRAME_CAMERA, TOPIC_CAMERA
 
 NODE_NAME = "camera_node"
@@ -87,11 +86,4 @@ class CameraNode(Node):
 
 
 def main(args=None) -> int:
-    argv = list(sys.argv if args is None else args)
-    if "--ros-args" not in argv:
-        argv += ["--ros-args", "--params-file", str(config_file("forceband_driver", NODE_NAME))]
-    try:
-        return spin(CameraNode, args=argv)
-    except CameraError as error:
-        print(f"camera_node: {error}", file=sys.stderr)
-        return 1
+    return run_node(CameraNode, "forceband_driver", NODE_NAME, args, user_errors=(CameraError,))

@@ -10,7 +10,7 @@ from forceband_driver.cyton import protocol
 from forceband_driver.cyton.session import CytonSession
 from forceband_driver.nodes.driver_node import DriverNode, main_for
 from forceband_driver.ros_common import STREAM_QOS
-from forceband_driver.schema import ANATOMICAL_CHANNELS, TOPIC_EMG
+from forceband_driver.schema import ANATOMICAL_CHANNELS, FRAME_EMG, TOPIC_EMG
 from forceband_driver.stream import BlockAssembler
 
 DAISY_DEFAULT_NAMES = ANATOMICAL_CHANNELS + tuple(f"CH{n}" for n in range(9, 17))
@@ -65,7 +65,7 @@ class CytonNode(DriverNode):
             for block in self._assembler.add(run):
                 message = EmgSamples()
                 message.header.stamp.sec, message.header.stamp.nanosec = divmod(block.first_stamp_ns, 1_000_000_000)
-                message.header.frame_id = "forceband_emg"
+                message.header.frame_id = FRAME_EMG
                 message.sample_rate = float(self.session.sample_rate)
                 message.first_sample_index = block.first_index
                 message.channel_names = self._names

@@ -13,7 +13,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.lifecycle.node import LifecycleState
 
-from forceband_driver.ros_common import DiagnosticsPublisher, config_file
+from forceband_driver.ros_common import DiagnosticsPublisher, run_node
 from forceband_driver.serial_link import SerialLink
 
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -190,25 +190,5 @@ class DriverNode(LifecycleNode):
 
 
 def main_for(node_class, args=None):
-    """The console_scripts entry: default YAML of the node, then command-line overrides."""
-    import sys
-
-    from rclpy.exceptions import ParameterException
-
-    from forceband_driver.ros_common import spin
-
-    node_name = node_class.default_name
-    argv = list(sys.argv if args is None else args)
-    if "--params-file" not in argv:
-        ros_args = ["--ros-args", "--params-file", str(config_file("forceband_driver", node_name))]
-        if "--ros-args" in argv:
-            at = argv.index("--ros-args")
-            argv = argv[:at] + ros_args + argv[at + 1:]
-        else:
-            argv = argv + ros_args
-    try:
-        return spin(lambda: node_class(), args=argv)
-    except ParameterException as error:
-        print(f"{node_name}: bad parameter: {error}. See {config_file('forceband_driver', node_name)} "
-              "for the expected types", file=sys.stderr)
-        return 2
+    """The console_scripts entry of a driver node: its YAML, then command-line overrides."""
+    return run_node(node_class, "forceband_driver", node_class.default_name, args)

@@ -12,7 +12,7 @@ from forceband_driver.mcu import framing
 from forceband_driver.mcu.session import McuSession
 from forceband_driver.nodes.driver_node import DriverNode, main_for
 from forceband_driver.ros_common import STREAM_QOS, config_file
-from forceband_driver.schema import TOPIC_FINGERTIP_FORCE
+from forceband_driver.schema import FRAME_FINGERTIPS, TOPIC_FINGERTIP_FORCE
 from forceband_driver.stream import BlockAssembler
 
 
@@ -50,7 +50,7 @@ class FingertipForceNode(DriverNode):
             for block in self._assembler.add(run):
                 message = FingerForces()
                 message.header.stamp.sec, message.header.stamp.nanosec = divmod(block.first_stamp_ns, 1_000_000_000)
-                message.header.frame_id = "forceband_fingertips"
+                message.header.frame_id = FRAME_FINGERTIPS
                 message.sample_rate = float(self.session.sample_rate)
                 message.first_sample_index = block.first_index
                 message.num_samples = block.num_samples

@@ -9,7 +9,7 @@ from forceband_driver.mcu import framing
 from forceband_driver.mcu.session import McuSession, decode_imu
 from forceband_driver.nodes.driver_node import DriverNode, main_for
 from forceband_driver.ros_common import STREAM_QOS
-from forceband_driver.schema import TOPIC_IMU
+from forceband_driver.schema import FRAME_IMU, TOPIC_IMU
 
 
 class ImuNode(DriverNode):
@@ -20,7 +20,7 @@ class ImuNode(DriverNode):
         super().__init__(self.default_name, **kwargs)
 
     def declare_device_parameters(self):
-        self._describe("frame_id", "forceband_imu", "frame of the IMU on the band")
+        self._describe("frame_id", FRAME_IMU, "frame of the IMU on the band")
 
     def check_parameter(self, name, value):
         if name == "frame_id" and not value:

@@ -1,10 +1,8 @@
 """Parameters declared once, each with a check and the reason shown when a value is rejected - at start-up
 (a clear error, no traceback) and on `ros2 param set` (the set is refused with the reason)."""
-import sys
-
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 
-from forceband_driver.ros_common import config_file, spin
+from forceband_driver.ros_common import run_node as run_ros_node
 
 
 class ParameterError(ValueError):
@@ -41,12 +39,6 @@ def positive(value) -> bool:
 
 
 def run_node(node_class, node_name: str, args=None) -> int:
-    """`ros2 run` entry: the node's YAML (config/<node>.yaml) first, then the user's ROS arguments, so a
-    `-p name:=value` on the command line overrides the file. A rejected parameter ends with its reason."""
-    argv = list(sys.argv if args is None else args)
-    argv[1:1] = ["--ros-args", "--params-file", str(config_file("forceband_ur5", node_name)), "--"]
-    try:
-        return spin(node_class, argv)
-    except ParameterError as error:
-        print(f"{node_name}: {error}", file=sys.stderr)
-        return 2
+    """`ros2 run` entry of a robot node: its YAML, then command-line overrides; a rejected parameter
+    ends with its reason."""
+    return run_ros_node(node_class, "forceband_ur5", node_name, args, user_errors=(ParameterError,))
