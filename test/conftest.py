@@ -12,15 +12,16 @@ import pytest
 
 
 class RosGraph:
-    """Real rclpy nodes spinning in a background executor for the duration of one test."""
+    """Real rclpy nodes spinning in a background executor for the duration of one test (single-threaded,
+    as the nodes run in production: see forceband_driver.ros_common.spin)."""
 
     def __init__(self):
         import rclpy
-        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.executors import SingleThreadedExecutor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = MultiThreadedExecutor(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
         self._nodes = []

@@ -165,7 +165,7 @@ def _blocks_to_grid(raw_blocks, msgtype: str, topic: str):
     return origin, values, present, times, names, rate
 
 
-def _match_nearest(grid_times, sample_times, sample_values, tolerance_ns):
+def match_nearest(grid_times, sample_times, sample_values, tolerance_ns):
     """Values of the sample nearest to each grid time, NaN where none is within tolerance."""
     order = np.argsort(sample_times, kind="stable")
     sample_times, sample_values = sample_times[order], sample_values[order]
@@ -196,7 +196,7 @@ def read_session(bag_dir, recover: bool = False, emg_topic=TOPIC_EMG, imu_topic=
 
     if imu_topic in streams and streams[imu_topic][1]:
         imu_stamps, imu_values = decode_imu_samples(streams[imu_topic][1])
-        imu, imu_present = _match_nearest(grid_times, imu_stamps, imu_values, tolerance)
+        imu, imu_present = match_nearest(grid_times, imu_stamps, imu_values, tolerance)
         valid &= imu_present
     else:
         imu = np.full((emg.shape[0], len(IMU_CHANNELS)), np.nan, dtype=np.float32)
@@ -209,7 +209,7 @@ def read_session(bag_dir, recover: bool = False, emg_topic=TOPIC_EMG, imu_topic=
         if force_values.shape[1] != len(FINGERS):
             raise DatasetError(f"{force_topic} carries {force_values.shape[1]} forces per sample, expected "
                                f"{len(FINGERS)} ({', '.join(FINGERS)})")
-        force, matched = _match_nearest(grid_times, force_times[force_present], force_values[force_present],
+        force, matched = match_nearest(grid_times, force_times[force_present], force_values[force_present],
                                         tolerance)
         valid &= matched
         force = force.T.copy()

@@ -36,7 +36,7 @@ def run(args) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from forceband_msgs.msg import EmgSamples, FingerForces
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Imu
 
     from forceband_driver.ros_common import STREAM_QOS
@@ -49,7 +49,7 @@ def run(args) -> int:
     lock = threading.Lock()
     context = rclpy.Context()
     rclpy.init(context=context)
-    executor = MultiThreadedExecutor(context=context)
+    executor = SingleThreadedExecutor(context=context)
     interactive = sys.stdout.isatty()
     if interactive:
         sys.stdout.write("\x1b[2J")

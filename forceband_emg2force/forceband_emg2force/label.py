@@ -73,12 +73,12 @@ class _ImuTrack:
 
     def for_times(self, times_ns: np.ndarray, tolerance_ns: float, fallback: np.ndarray) -> np.ndarray:
         """(10, n): nearest IMU sample within tolerance, else the last matched value held."""
-        from forceband_bags.dataset import _match_nearest
+        from forceband_bags.dataset import match_nearest
 
         self.decode()
         if not self.stamps.size:
             return np.repeat(fallback[:, None], times_ns.size, axis=1)
-        matched, present = _match_nearest(times_ns.astype(np.float64), self.stamps.astype(np.float64),
+        matched, present = match_nearest(times_ns.astype(np.float64), self.stamps.astype(np.float64),
                                           self.values, tolerance_ns)
         if not present.all():
             index = np.where(present, np.arange(present.size), -1)

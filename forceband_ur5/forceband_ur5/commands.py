@@ -61,7 +61,7 @@ def _robot_sim(args) -> int:
     import time
 
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from forceband_driver.schema import TOPIC_FORCE_CONTROLLER_STATE
@@ -90,7 +90,7 @@ def _robot_sim(args) -> int:
                  ForceControllerNode(parameter_overrides=[Parameter("stale_after_s", value=args.stale_after)]),
                  ArmNode(parameter_overrides=[Parameter("backend", value="sim")]), player]
         nodes[-1].create_subscription(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, states.append, 100)
-        executor = MultiThreadedExecutor()
+        executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
         thread = threading.Thread(target=executor.spin, daemon=True)

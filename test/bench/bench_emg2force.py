@@ -17,7 +17,6 @@
 import argparse
 import os
 import pathlib
-import resource
 import subprocess
 import sys
 import tempfile
@@ -164,14 +163,23 @@ def bench_label(model_path, hours: float, work: pathlib.Path):
     bag_bytes = sum(f.stat().st_size for f in bag.iterdir())
     out = work / "labeled"
     started = time.monotonic()
-    result = subprocess.run([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model", str(model_path),
-                             "--quiet", "--threads", "1"], capture_output=True, text=True)
+    process = subprocess.Popen([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model", str(model_path),
+                                "--quiet", "--threads", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    watched, peak, rss_trace = psutil.Process(process.pid), 0, []
+    while process.poll() is None:
+        try:
+            rss = watched.memory_info().rss
+        except psutil.NoSuchProcess:
+            break
+        peak = max(peak, rss)
+        rss_trace.append(rss)
+        time.sleep(0.2)
     wall = time.monotonic() - started
-    if result.returncode != 0:
-        raise RuntimeError(f"forceband label failed: {result.stderr[-2000:]}")
-    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    if process.returncode != 0:
+        raise RuntimeError(f"forceband label failed: {process.stderr.read().decode()[-2000:]}")
+    quarter = [rss_trace[int(len(rss_trace) * q)] / 2**20 for q in (0.25, 0.5, 0.75)] if rss_trace else []
     return {"hours": hours, "bag_mib": bag_bytes / 2**20, "simulate_s": simulated_s, "label_wall_s": wall,
-            "x_real_time": hours * 3600.0 / wall, "peak_rss_mib": peak_kib / 1024.0}
+            "x_real_time": hours * 3600.0 / wall, "peak_rss_mib": peak / 2**20, "rss_quartiles_mib": quarter}
 
 
 def bench_training(steps: int):
@@ -215,7 +223,8 @@ def main():
         if args.only in (None, "label"):
             label = bench_label(model, args.hours, work)
             print(f"label: {label['hours']:g} h bag ({label['bag_mib']:.0f} MiB) in {label['label_wall_s']:.1f} s = "
-                  f"{label['x_real_time']:.0f}x real time, peak RSS {label['peak_rss_mib']:.0f} MiB", flush=True)
+                  f"{label['x_real_time']:.0f}x real time, peak RSS {label['peak_rss_mib']:.0f} MiB (at 25/50/75% of the run: "
+                  f"{', '.join(f'{m:.0f}' for m in label['rss_quartiles_mib'])} MiB)", flush=True)
         if args.only in (None, "train"):
             for name, values in bench_training(args.train_steps).items():
                 print(f"train ({name}): {values['windows_per_s']:.1f} windows/s = {values['samples_per_s']:.0f} "

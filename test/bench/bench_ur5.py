@@ -60,7 +60,7 @@ def _loop_figures(rate_hz, stamps):
 
 def node_loop(rate_hz: float, seconds: float):
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from forceband_driver.schema import TOPIC_FORCE_CONTROLLER_STATE
@@ -90,7 +90,7 @@ def node_loop(rate_hz: float, seconds: float):
         gripper_pub.publish(GripperState(activated=True, aperture_mm=60.0))
 
     feeder.create_timer(1.0 / 250.0, feed)
-    executor = MultiThreadedExecutor(context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(feeder)
     thread = threading.Thread(target=executor.spin, daemon=True)

@@ -14,7 +14,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, config_file, spin
+from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
 from forceband_driver.schema import TOPIC_EMG, TOPIC_FINGER_FORCES_ESTIMATED, TOPIC_IMU
 from forceband_msgs.msg import EmgSamples, FingerForces
 
@@ -175,29 +175,8 @@ def _rate_problem(rate) -> str:
 
 
 def main(args=None) -> int:
-    """Console entry: the node's default YAML first, then command-line overrides (-p model_path:=...)."""
-    import sys
-
-    from rclpy.exceptions import ParameterException
-
-    defaults = config_file("forceband_emg2force", NODE_NAME)
-    argv = list(sys.argv if args is None else args)
-    if "--params-file" not in argv:
-        ros_args = ["--ros-args", "--params-file", str(defaults)]
-        if "--ros-args" in argv:
-            at = argv.index("--ros-args")
-            argv = argv[:at] + ros_args + argv[at + 1:]
-        else:
-            argv = argv + ros_args
-    try:
-        return spin(Emg2ForceNode, argv)
-    except SetupError as error:
-        print(f"{NODE_NAME}: {error}", file=sys.stderr)
-        return 1
-    except ParameterException as error:
-        print(f"{NODE_NAME}: bad parameter: {error}. See {defaults} for the expected types "
-              "(rate_hz is a float: 50.0)", file=sys.stderr)
-        return 2
+    """Console entry: the node's YAML first, then command-line overrides (-p model_path:=...)."""
+    return run_node(Emg2ForceNode, "forceband_emg2force", NODE_NAME, args, user_errors=(SetupError,))
 
 
 if __name__ == "__main__":
