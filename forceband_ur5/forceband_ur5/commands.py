@@ -166,9 +166,8 @@ def register(subparsers) -> None:
     robot.add_argument("--object", default="mustard", help="Table-2 object (default mustard)")
     robot.add_argument("--plan", choices=("binary", "continuous", "force"), default="force")
     robot.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
-    robot.add_argument("--stale-after", type=float, default=1.0,
-                       help="force controller stale-force limit in s (default 1.0: five nodes share one Python "
-                       "process here; the shipped YAML uses 0.1 for separate processes)")
+    robot.add_argument("--stale-after", type=float, default=0.1,
+                       help="force controller stale-force limit in s (default 0.1, as in force_controller_node.yaml)")
     robot.set_defaults(func=_robot_sim)
 
     node = subparsers.add_parser(
