@@ -1,9 +1,10 @@
 """The `forceband` subcommands of the bags package: record, replay, bag (repair/info),
 simulate-dataset and dataset (stats). Heavy imports (rclpy, numpy) happen inside the handlers."""
-import argparse
 import json
 import pathlib
 import sys
+
+from forceband_driver.forceband_cli import positive_float, positive_int
 
 
 def _ros_param(name, value) -> list:
@@ -110,20 +111,6 @@ def _dataset_stats(args) -> int:
     return 0
 
 
-def _positive_float(text):
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text):
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
 def register(subparsers):
     """Adds record, replay, bag, simulate-dataset and dataset."""
     record = subparsers.add_parser(
@@ -135,10 +122,10 @@ def register(subparsers):
     record.add_argument("--output-dir", metavar="DIR", help="directory for the automatically named bag")
     record.add_argument("--storage", choices=("mcap", "sqlite3"))
     record.add_argument("--extra-topics", nargs="+", metavar="TOPIC", help="more topics to record (any type)")
-    record.add_argument("--duration", dest="duration_s", type=_positive_float, metavar="S", help="stop after this many seconds")
-    record.add_argument("--flush-period", dest="flush_period_s", type=_positive_float, metavar="S",
+    record.add_argument("--duration", dest="duration_s", type=positive_float, metavar="S", help="stop after this many seconds")
+    record.add_argument("--flush-period", dest="flush_period_s", type=positive_float, metavar="S",
                         help="seconds between flushes: the most a crash can lose (default 1)")
-    record.add_argument("--report-period", dest="report_period_s", type=_positive_float, metavar="S",
+    record.add_argument("--report-period", dest="report_period_s", type=positive_float, metavar="S",
                         help="seconds between per-topic count/gap reports on /diagnostics (default 2)")
     record.add_argument("--fsync", action="store_true", help="force each flush to the disk (power-loss safe)")
     record.add_argument("--user", dest="user_id", metavar="ID", help="user id, e.g. user03")
@@ -156,7 +143,7 @@ def register(subparsers):
         description="Publishes the bag's messages (original types, raw CDR) with their recorded relative "
         "timing, so every node (the force estimator included) runs on a recording as on the band.")
     replay.add_argument("bag", help="rosbag2 directory")
-    replay.add_argument("--rate", type=_positive_float, default=1.0, help="playback speed (default 1.0)")
+    replay.add_argument("--rate", type=positive_float, default=1.0, help="playback speed (default 1.0)")
     replay.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (default: all)")
     replay.add_argument("--loop", action="store_true", help="start over at the end")
     replay.add_argument("--delay", type=float, default=1.0, metavar="S",
@@ -182,8 +169,8 @@ def register(subparsers):
         "simulate-dataset", help="write a multi-user dataset of session bags from the synthetic subject",
         description="Simulates users with the paper's action/gesture mix, a calibration session per user and "
         "the electrode-layout variants, writing one rosbag2 (MCAP) per session, faster than real time.")
-    simulate.add_argument("--users", type=_positive_int, default=4, help="number of users (default 4)")
-    simulate.add_argument("--minutes", type=_positive_float, default=10.0,
+    simulate.add_argument("--users", type=positive_int, default=4, help="number of users (default 4)")
+    simulate.add_argument("--minutes", type=positive_float, default=10.0,
                           help="demonstration minutes per user and layout (default 10)")
     simulate.add_argument("--calibration-minutes", type=float, default=15.0,
                           help="calibration session per user (default 15, as in the paper; 0 = none)")
@@ -194,7 +181,7 @@ def register(subparsers):
     simulate.add_argument("--layout", choices=("anatomical", "even", "both"), default="anatomical",
                           help="electrode layouts; `both` records the even layout as separate sessions")
     simulate.add_argument("--video", action="store_true", help="also render egocentric JPEG frames")
-    simulate.add_argument("--video-fps", type=_positive_float, default=10.0, help="frame rate with --video")
+    simulate.add_argument("--video-fps", type=positive_float, default=10.0, help="frame rate with --video")
     simulate.add_argument("--quiet", action="store_true", help="no progress bar")
     simulate.set_defaults(func=_simulate_dataset)
 

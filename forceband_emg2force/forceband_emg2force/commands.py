@@ -1,23 +1,10 @@
 """`forceband train | calibrate | evaluate | ablate | label`: the EMG2Force jobs on the command line.
 Heavy imports (torch, the dataset reader) happen inside the handlers so `forceband --help` stays fast."""
-import argparse
 import json
 import pathlib
 import sys
 
-
-def _positive_int(text):
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _non_negative_int(text):
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
+from forceband_driver.forceband_cli import non_negative_int, positive_int
 
 
 def _fail(command: str, error) -> int:
@@ -174,12 +161,12 @@ def register(subparsers):
     train.add_argument("--layout", help="electrode layout to train on when the data holds several")
     train.add_argument("--exclude-user", action="append", help="leave this user out (repeatable), e.g. for testing")
     train.add_argument("--baseline", action="store_true", help="fit the classical RMS envelope + ridge baseline instead")
-    train.add_argument("--steps", type=_non_negative_int, help="override training.steps")
+    train.add_argument("--steps", type=non_negative_int, help="override training.steps")
     train.add_argument("--seed", type=int, help="override training.seed")
-    train.add_argument("--threads", type=_positive_int, help="CPU threads (override training.threads)")
+    train.add_argument("--threads", type=positive_int, help="CPU threads (override training.threads)")
     train.add_argument("--device", choices=("auto", "cpu", "cuda"), help="override training.device")
     train.add_argument("--fresh", action="store_true", help="start over even if --out exists")
-    train.add_argument("--stop-after", type=_positive_int, metavar="STEP",
+    train.add_argument("--stop-after", type=positive_int, metavar="STEP",
                        help="end this run after STEP with a resumable checkpoint (for time-boxed jobs)")
     train.set_defaults(func=_train)
 
@@ -195,13 +182,13 @@ def register(subparsers):
     calibrate.add_argument("--user", help="user_id to use when the data holds several users")
     calibrate.add_argument("--kind", default="calibration", choices=("calibration", "pretrain", "any"),
                            help="session_kind to calibrate on (default calibration)")
-    calibrate.add_argument("--steps", type=_non_negative_int, default=300, help="fine-tuning steps (default 300)")
+    calibrate.add_argument("--steps", type=non_negative_int, default=300, help="fine-tuning steps (default 300)")
     calibrate.add_argument("--trainable", default="all", choices=("all", "input_and_head"),
                            help="which layers to fine-tune (default all)")
     calibrate.add_argument("--learning-rate", type=float, default=1e-3, help="fine-tuning learning rate (default 1e-3)")
     calibrate.add_argument("--keep-normalisation", action="store_true",
                            help="keep the checkpoint's normalisation statistics instead of refitting them")
-    calibrate.add_argument("--threads", type=_positive_int, default=2, help="CPU threads (default 2)")
+    calibrate.add_argument("--threads", type=positive_int, default=2, help="CPU threads (default 2)")
     calibrate.set_defaults(func=_calibrate)
 
     evaluate = subparsers.add_parser(
@@ -224,11 +211,11 @@ def register(subparsers):
     ablate.add_argument("--data", required=True, nargs="+", help="dataset directory")
     ablate.add_argument("--out", default="ablation", help="output directory (default ./ablation)")
     ablate.add_argument("--config", help="YAML with `model:` and `training:` sections")
-    ablate.add_argument("--steps", type=_positive_int, default=1200, help="pre-training steps per variant")
-    ablate.add_argument("--calibration-steps", type=_non_negative_int, default=300)
-    ablate.add_argument("--held-out", type=_positive_int, default=2, help="held-out users (default 2)")
+    ablate.add_argument("--steps", type=positive_int, default=1200, help="pre-training steps per variant")
+    ablate.add_argument("--calibration-steps", type=non_negative_int, default=300)
+    ablate.add_argument("--held-out", type=positive_int, default=2, help="held-out users (default 2)")
     ablate.add_argument("--seed", type=int, default=0)
-    ablate.add_argument("--threads", type=_positive_int, default=2)
+    ablate.add_argument("--threads", type=positive_int, default=2)
     ablate.set_defaults(func=_ablate)
 
     label = subparsers.add_parser(
@@ -238,7 +225,7 @@ def register(subparsers):
     label.add_argument("in_bag", help="recorded demonstration bag (never modified)")
     label.add_argument("out_bag", help="new bag to write (must not exist)")
     label.add_argument("--model", required=True, help="the user's calibrated checkpoint")
-    label.add_argument("--hop", type=_positive_int, help="samples between windows (default: half a window)")
-    label.add_argument("--threads", type=_positive_int, default=2)
+    label.add_argument("--hop", type=positive_int, help="samples between windows (default: half a window)")
+    label.add_argument("--threads", type=positive_int, default=2)
     label.add_argument("--quiet", action="store_true", help="no progress bar")
     label.set_defaults(func=_label)
