@@ -1,15 +1,12 @@
 """A Robotiq 2F-85 answering Modbus RTU on a pseudo-terminal (the gripper end of the RS-485 adapter), with the
 same emulated jaws as the URCap emulator. Serves function 16 at 0x03E8 and function 4 at 0x07D0 (modbus.py);
 `silent` stops answering (unplugged), `corrupt` answers with a wrong CRC."""
-import os
-import select
 import struct
-import threading
-import tty
 
 from pymodbus.framer.rtu import FramerRTU
 
 from forceband_ur5.robotiq.emulator import EmulatedGripper
+from forceband_ur5.pty_responder import PtyResponder
 from forceband_ur5.robotiq.modbus import INPUT_ADDRESS, OUTPUT_ADDRESS, REGISTER_COUNT, decode_output, encode_input
 
 WRITE_MULTIPLE, READ_INPUT = 16, 4
@@ -20,36 +17,27 @@ def _with_crc(body: bytes) -> bytes:
     return body + FramerRTU.compute_CRC(body).to_bytes(2, "big")
 
 
-class ModbusRtuEmulator:
+class ModbusRtuEmulator(PtyResponder):
     def __init__(self, object_name=None, slave_id: int = 9):
+        super().__init__()
         self.device = EmulatedGripper(object_name)
         self.slave_id = slave_id
         self.silent = False
         self.corrupt = False
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        tty.setraw(self._master)
-        self.port = os.ttyname(self._slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
 
     def __enter__(self):
         self.device.start()
-        self._thread.start()
-        return self
+        return super().__enter__()
 
     def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        super().__exit__(*exc)
         self.device.stop()
-        os.close(self._master)
-        os.close(self._slave)
 
     @property
     def aperture_mm(self) -> float:
         return self.device.aperture_mm
 
-    def _answer(self, frame: bytes) -> bytes:
+    def _reply(self, frame: bytes) -> bytes:
         function = frame[1]
         address, count = struct.unpack(">HH", frame[2:6])
         if function == WRITE_MULTIPLE and address == OUTPUT_ADDRESS and count == REGISTER_COUNT:
@@ -71,23 +59,20 @@ class ModbusRtuEmulator:
             return 9 + buffer[6] if len(buffer) >= 7 else None
         return 8
 
-    def _loop(self) -> None:
-        buffer = b""
-        while not self._stop.is_set():
-            if not select.select([self._master], [], [], 0.05)[0]:
-                continue
-            try:
-                buffer += os.read(self._master, 256)
-            except OSError:
-                return
-            while (length := self._frame_length(buffer)) is not None and len(buffer) >= length:
-                frame, buffer = buffer[:length], buffer[length:]
-                if frame[0] != self.slave_id or _with_crc(frame[:-2]) != frame:
-                    buffer = b""
-                    break
-                if self.silent:
-                    continue
-                reply = self._answer(frame[:-2])
-                if self.corrupt:
-                    reply = reply[:-2] + bytes([reply[-2] ^ 0xFF, reply[-1]])
-                os.write(self._master, reply)
+    def split_request(self, buffer: bytes):
+        """One RTU frame; a frame for another slave or with a bad CRC discards what is buffered."""
+        length = self._frame_length(buffer)
+        if length is None or len(buffer) < length:
+            return None, buffer
+        frame = buffer[:length]
+        if frame[0] != self.slave_id or _with_crc(frame[:-2]) != frame:
+            return None, b""
+        return frame, buffer[length:]
+
+    def answer(self, frame: bytes):
+        if self.silent:
+            return None
+        reply = self._reply(frame[:-2])
+        if self.corrupt:
+            reply = reply[:-2] + bytes([reply[-2] ^ 0xFF, reply[-1]])
+        return reply

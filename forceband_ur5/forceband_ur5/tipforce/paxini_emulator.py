@@ -1,39 +1,21 @@
 """A Paxini Serial Converter Board behind a pseudo-terminal: answers the fin_master requests paxini-sdk sends
 (calibration write, resultant-force read at 0x03F0) with correctly framed, LRC-checked responses, so the
 tip_force_node's paxini backend runs its real serial path in tests."""
-import os
-import select
-import threading
-import tty
-
 from paxini_sdk.protocol import FIN_FUNC_CALIBRATION, FIN_FUNC_FORCE, FIN_HEADER_LEN, lrc
 from paxini_sdk.registers import FIN_ADDR_RESULTANT_FORCE
+
+from forceband_ur5.pty_responder import PtyResponder
 
 REQUEST_HEAD = b"\x55\xAA"
 RESPONSE_HEAD = b"\xAA\x55"
 
 
-class PaxiniBoardEmulator:
+class PaxiniBoardEmulator(PtyResponder):
     def __init__(self):
-        self._master, slave = os.openpty()
-        tty.setraw(slave)
-        self.port = os.ttyname(slave)
-        self._slave = slave
+        super().__init__()
         self.fz_counts = 0
         self.silent = False
         self.calibrations = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        os.close(self._master)
-        os.close(self._slave)
 
     @staticmethod
     def _response(request: bytes, status: int, data: bytes) -> bytes:
@@ -45,7 +27,9 @@ class PaxiniBoardEmulator:
         body.append(lrc(bytes(body)))
         return bytes(body)
 
-    def _answer(self, request: bytes) -> bytes:
+    def answer(self, request: bytes):
+        if self.silent:
+            return None
         func = request[6]
         addr = int.from_bytes(request[7:11], "little")
         if func == FIN_FUNC_CALIBRATION:
@@ -55,23 +39,11 @@ class PaxiniBoardEmulator:
             return self._response(request, 0x00, bytes([0, 0, max(0, min(255, int(self.fz_counts)))]))
         return self._response(request, 0x05, b"")
 
-    def _loop(self) -> None:
-        buffer = b""
-        while not self._stop.is_set():
-            if not select.select([self._master], [], [], 0.05)[0]:
-                continue
-            try:
-                chunk = os.read(self._master, 256)
-            except OSError:
-                return
-            buffer += chunk
-            while True:
-                start = buffer.find(REQUEST_HEAD)
-                if start < 0 or len(buffer) - start < 4:
-                    break
-                total = int.from_bytes(buffer[start + 2:start + 4], "little") + 5
-                if len(buffer) - start < total:
-                    break
-                request, buffer = buffer[start:start + total], buffer[start + total:]
-                if not self.silent:
-                    os.write(self._master, self._answer(request))
+    def split_request(self, buffer: bytes):
+        start = buffer.find(REQUEST_HEAD)
+        if start < 0 or len(buffer) - start < 4:
+            return None, buffer
+        total = int.from_bytes(buffer[start + 2:start + 4], "little") + 5
+        if len(buffer) - start < total:
+            return None, buffer
+        return buffer[start:start + total], buffer[start + total:]
