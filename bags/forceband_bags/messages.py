@@ -2,8 +2,10 @@
 
 The drivers publish rclpy messages; this module writes and reads the same bytes without ROS, for
 simulated datasets (writer side) and for the dataset reader (reader side). sensor_msgs/Imu arrives at
-250 messages/s, so it has a vectorised numpy path in both directions; everything else goes through the
-rosbags typestore. The fast path is checked against the typestore in the tests.
+250 messages/s, so it has a vectorised numpy path in both directions; EmgSamples/FingerForces blocks
+are decoded as (blocks, bytes) tables and FingerForces encoded that way (offline labeling writes 90k
+blocks an hour), each from one message serialised or checked through the rosbags typestore; the rest
+goes through the typestore. The fast paths are checked against the typestore in the tests.
 """
 import numpy as np
 
@@ -42,12 +44,42 @@ def encode_emg_block(stamp_ns, first_sample_index, channel_names, samples, sampl
 
 def encode_force_block(stamp_ns, first_sample_index, forces, sample_rate, frame_id="") -> bytes:
     """forceband_msgs/FingerForces: forces (n, 5) newtons in FINGERS order, row-major."""
+    forces = np.asarray(forces, dtype=np.float32)
+    return encode_force_blocks([stamp_ns], [first_sample_index], forces[None], sample_rate, frame_id)[0]
+
+
+def encode_force_blocks(stamps_ns, first_sample_indices, forces, sample_rate, frame_id="") -> list:
+    """Many FingerForces of one length at once: stamps (B,), first indices (B,), forces (B, n, 5) ->
+    one CDR message per block (see encode_force_table)."""
+    return [row.tobytes() for row in encode_force_table(stamps_ns, first_sample_indices, forces, sample_rate,
+                                                        frame_id)]
+
+
+def encode_force_table(stamps_ns, first_sample_indices, forces, sample_rate, frame_id="") -> np.ndarray:
+    """FingerForces of one length as the rows of a (B, size) uint8 table. The first block goes
+    through the typestore; the others are that message with their stamp, index and forces written in
+    place (one numpy pass), so offline labeling of an hour (90k blocks) costs milliseconds. The layout
+    offsets are the ones the decoder reads back."""
     store = forceband_typestore()
     forces = np.ascontiguousarray(forces, dtype=np.float32)
-    message = store.types[FINGER_FORCES_TYPE](
-        header=_header(stamp_ns, frame_id), sample_rate=float(sample_rate), first_sample_index=int(first_sample_index),
-        num_samples=forces.shape[0], force=forces.reshape(-1))
-    return bytes(store.serialize_cdr(message, FINGER_FORCES_TYPE))
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    firsts = np.asarray(first_sample_indices, dtype=np.int64)
+    if forces.ndim != 3 or forces.shape[0] != stamps.size or firsts.size != stamps.size:
+        raise ValueError(f"forces must be (blocks, samples, fingers) with one stamp and index per block, got "
+                         f"{forces.shape}, {stamps.size} stamps, {firsts.size} indices")
+    if stamps.size == 0:
+        return np.zeros((0, 0), np.uint8)
+    reference = store.types[FINGER_FORCES_TYPE](
+        header=_header(stamps[0], frame_id), sample_rate=float(sample_rate), first_sample_index=int(firsts[0]),
+        num_samples=forces.shape[1], force=forces[0].reshape(-1))
+    template = np.frombuffer(bytes(store.serialize_cdr(reference, FINGER_FORCES_TYPE)), dtype=np.uint8)
+    layout = _block_layout(template, forces.shape[1] * forces.shape[2])
+    table = np.repeat(template[None], stamps.size, axis=0)
+    table[:, 4:8] = (stamps // 1_000_000_000).astype("<i4").view(np.uint8).reshape(-1, 4)
+    table[:, 8:12] = (stamps % 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4)
+    table[:, layout.index_at:layout.index_at + 8] = firsts.astype("<u8").view(np.uint8).reshape(-1, 8)
+    table[:, layout.data_at:] = forces.reshape(stamps.size, -1).astype("<f4").view(np.uint8)
+    return table
 
 
 def encode_jpeg(stamp_ns, jpeg: bytes, frame_id="") -> bytes:
@@ -110,21 +142,34 @@ def decode_imu_samples(raw_messages):
     if count == 0:
         return np.empty(0, dtype=np.int64), np.empty((0, 10), dtype=np.float32)
     size = len(raw_messages[0])
-    uniform = all(len(raw) == size for raw in raw_messages)
-    if uniform:
-        table = np.frombuffer(b"".join(raw_messages), dtype=np.uint8).reshape(count, size)
-        little_endian = bool((table[:, 1] == 1).all())
-        name_lengths = table[:, 12:16].copy().view("<u4")[:, 0]
-        if little_endian and (name_lengths == name_lengths[0]).all() and name_lengths[0] > 0:
-            offset = _imu_doubles_offset(int(name_lengths[0]) - 1)
-            if offset + _IMU_DOUBLES * 8 == size:
-                doubles = table[:, offset:].copy().view("<f8")
-                seconds = table[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-                nanos = table[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-                values = np.concatenate([doubles[:, _ACCEL], doubles[:, _GYRO], doubles[:, 3:4],
-                                         doubles[:, 0:3]], axis=1).astype(np.float32)
-                return seconds * 1_000_000_000 + nanos, values
+    if all(len(raw) == size for raw in raw_messages):
+        decoded = decode_imu_table(np.frombuffer(b"".join(raw_messages), dtype=np.uint8).reshape(count, size))
+        if decoded is not None:
+            return decoded
     return _decode_imu_slow(raw_messages)
+
+
+def decode_imu_table(table: np.ndarray):
+    """Equal-length sensor_msgs/Imu messages as the rows of a (n, size) uint8 table -> what
+    decode_imu_samples returns, or None when they are not the plain little-endian layout with one
+    frame id (then decode_imu_samples' per-message path reads them)."""
+    table = np.asarray(table, dtype=np.uint8)
+    if table.shape[0] == 0:
+        return np.empty(0, dtype=np.int64), np.empty((0, 10), dtype=np.float32)
+    size = table.shape[1]
+    little_endian = bool((table[:, 1] == 1).all())
+    name_lengths = table[:, 12:16].copy().view("<u4")[:, 0]
+    if not (little_endian and (name_lengths == name_lengths[0]).all() and name_lengths[0] > 0):
+        return None
+    offset = _imu_doubles_offset(int(name_lengths[0]) - 1)
+    if offset + _IMU_DOUBLES * 8 != size:
+        return None
+    doubles = table[:, offset:].copy().view("<f8")
+    seconds = table[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nanos = table[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    values = np.concatenate([doubles[:, _ACCEL], doubles[:, _GYRO], doubles[:, 3:4], doubles[:, 0:3]],
+                            axis=1).astype(np.float32)
+    return seconds * 1_000_000_000 + nanos, values
 
 
 def _decode_imu_slow(raw_messages):
@@ -162,29 +207,52 @@ def decode_blocks(raw_messages, msgtype: str):
     return decoded
 
 
-def _decode_block_group(group, size, msgtype):
-    reference = decode_block(group[0], msgtype)
-    width = len(reference[4]) if msgtype == EMG_TYPE else reference[3].shape[1]
-    table = np.frombuffer(b"".join(group), dtype=np.uint8).reshape(len(group), size)
-    if not (table[:, 1] == 1).all():
-        return None
-    string_length = int(table[0, 12:16].view("<u4")[0])
+class _BlockLayout:
+    """Byte offsets inside a little-endian EmgSamples/FingerForces message (from its 4-byte CDR header)."""
+
+    def __init__(self, index_at: int, data_at: int):
+        self.index_at, self.data_at = index_at, data_at
+
+
+def _block_layout(message: np.ndarray, values: int) -> _BlockLayout:
+    """Where first_sample_index and the float32 payload of `values` numbers sit in a serialized block."""
+    string_length = int(message[12:16].view("<u4")[0])
     sample_rate_at = 4 + _align(12 + string_length, 4)
     index_at = 4 + _align(sample_rate_at - 4 + 4, 8)
-    count = reference[3].shape[0]
-    data_at = size - 4 * count * width
-    static = [slice(12, index_at), slice(index_at + 8, data_at)]
-    if data_at <= index_at + 8 or any((table[:, part] != table[0, part]).any() for part in static):
+    return _BlockLayout(index_at, message.size - 4 * values)
+
+
+def decode_block_table(table: np.ndarray, msgtype: str):
+    """Equal-length EmgSamples/FingerForces messages as the rows of a (B, size) uint8 table ->
+    (stamps_ns (B,), first_sample_indices (B,), sample_rate, samples (B, n, D), channel_names or None),
+    or None when the rows differ in anything but stamp, index and samples (then decode them one by one).
+    The first row is checked against the typestore."""
+    table = np.asarray(table, dtype=np.uint8)
+    reference = decode_block(table[0].tobytes(), msgtype)
+    count, width = reference[3].shape
+    if not (table[:, 1] == 1).all():
+        return None
+    layout = _block_layout(table[0], count * width)
+    static = [slice(12, layout.index_at), slice(layout.index_at + 8, layout.data_at)]
+    if layout.data_at <= layout.index_at + 8 or any((table[:, part] != table[0, part]).any() for part in static):
         return None
     seconds = table[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
     nanos = table[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
     stamps = seconds * 1_000_000_000 + nanos
-    firsts = table[:, index_at:index_at + 8].copy().view("<u8")[:, 0]
-    samples = table[:, data_at:].copy().view("<f4").reshape(len(group), count, width)
+    firsts = table[:, layout.index_at:layout.index_at + 8].copy().view("<u8")[:, 0].astype(np.int64)
+    samples = table[:, layout.data_at:].copy().view("<f4").reshape(table.shape[0], count, width)
     if int(firsts[0]) != reference[1] or int(stamps[0]) != reference[0] or not np.array_equal(
             samples[0], reference[3], equal_nan=True):
         return None
-    rate, names = reference[2], reference[4]
+    return stamps, firsts, reference[2], samples, reference[4]
+
+
+def _decode_block_group(group, size, msgtype):
+    table = np.frombuffer(b"".join(group), dtype=np.uint8).reshape(len(group), size)
+    decoded = decode_block_table(table, msgtype)
+    if decoded is None:
+        return None
+    stamps, firsts, rate, samples, names = decoded
     return [(int(stamps[k]), int(firsts[k]), rate, samples[k], names) for k in range(len(group))]
 
 

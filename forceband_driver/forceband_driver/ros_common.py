@@ -1,10 +1,14 @@
-"""ROS plumbing every node shell shares: stream QoS, /diagnostics, config lookup and the spin loop."""
+"""ROS plumbing every node shell shares: stream QoS, /diagnostics, parameters declared and checked once,
+config lookup and the spin loop."""
+import dataclasses
 import pathlib
 import sys
+from collections.abc import Callable, Sequence
 from importlib import resources
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -44,6 +48,132 @@ class DiagnosticsPublisher:
                 values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()],
             ))
         self._publisher.publish(array)
+
+
+class ParameterError(ValueError):
+    """A parameter value the node cannot run with. The message names the parameter, its value and what to
+    do; run_node ends the process with it and exit code 2."""
+
+
+def _accept_any(value) -> bool:
+    return True
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterSpec:
+    """One node parameter, declared once. The default fixes its type (an integer is accepted where the
+    default is a float); `description` is what `ros2 param describe` shows; `check(value) -> bool` with
+    `reason`, which should say what to do, rejects a value at start-up and on `ros2 param set`.
+    `on_change(value)` makes the parameter live: a valid set is applied at once; without it the
+    parameter is read at start-up (a lifecycle driver: at configure)."""
+
+    name: str
+    default: object
+    description: str
+    check: Callable[[object], bool] = _accept_any
+    reason: str = ""
+    on_change: Callable[[object], None] | None = None
+
+
+def positive(value) -> bool:
+    return value > 0
+
+
+def non_negative(value) -> bool:
+    return value >= 0
+
+
+def non_empty(value) -> bool:
+    return bool(str(value).strip())
+
+
+_KINDS = ((bool, "true or false", "booleans"), (int, "an integer", "integers"), (float, "a number", "numbers"),
+          (str, "a string", "strings"))
+
+
+def _kind(default) -> str:
+    for kind, one, many in _KINDS:
+        if isinstance(default, kind):
+            return one
+    plural = next((many for kind, _, many in _KINDS if default and isinstance(default[0], kind)), "values")
+    return f"a list of {plural}"
+
+
+def _has_kind(default, value) -> bool:
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, (int, float)):
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and (
+            isinstance(default, float) or isinstance(value, int))
+    if isinstance(default, str):
+        return isinstance(value, str)
+    return isinstance(value, Sequence) and not isinstance(value, str) and (
+        not default or all(_has_kind(default[0], item) for item in value))
+
+
+def _normalised(spec: ParameterSpec, value):
+    """ROS gives an empty list (`-p topics:=[]`) no type: it arrives as None; `-p rate:=2` is an integer."""
+    if isinstance(spec.default, (list, tuple)):
+        return [] if value is None else list(value)
+    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _problem(spec: ParameterSpec, value) -> str:
+    """Why `value` is not acceptable for `spec`, or ''."""
+    if not _has_kind(spec.default, value):
+        return (f"parameter {spec.name}={value!r} rejected: it must be {_kind(spec.default)}, "
+                f"like the default {spec.default!r}")
+    try:
+        accepted = spec.check(value)
+    except (TypeError, ValueError):
+        accepted = False
+    return "" if accepted else f"parameter {spec.name}={value!r} rejected: {spec.reason}"
+
+
+def check_parameters(node, specs) -> dict:
+    """The node's current values of `specs` by name; ParameterError naming every rejected one."""
+    values = {spec.name: _normalised(spec, node.get_parameter(spec.name).value) for spec in specs}
+    problems = [problem for spec in specs if (problem := _problem(spec, values[spec.name]))]
+    if problems:
+        raise ParameterError("; ".join(problems))
+    return values
+
+
+def declare_parameters(node, specs, lifecycle: bool = False) -> dict | None:
+    """Declares `specs` on `node` (descriptor: description, the reason as its constraint) and installs
+    the one on-set callback: a rejected value is refused with its reason, a valid one of a live
+    parameter is applied, a valid one of a start-up parameter is refused with "restart the node".
+
+    Returns the checked values by name (ParameterError if one is rejected). `lifecycle`: nothing is
+    checked or returned here, the node checks the values at configure (check_parameters), and a valid
+    set of a start-up parameter is accepted: it applies at the next configure."""
+    specs = tuple(specs)
+    by_name = {spec.name: spec for spec in specs}
+    for spec in specs:
+        node.declare_parameter(spec.name, spec.default, ParameterDescriptor(
+            description=spec.description, additional_constraints=spec.reason, dynamic_typing=True))
+
+    def on_set(parameters):
+        changed = [(by_name[p.name], _normalised(by_name[p.name], p.value)) for p in parameters if p.name in by_name]
+        for spec, value in changed:
+            if problem := _problem(spec, value):
+                return SetParametersResult(successful=False, reason=problem)
+        at_start = [(spec.name, value) for spec, value in changed if spec.on_change is None]
+        if at_start and not lifecycle:
+            overrides = " ".join(f"-p {name}:={value}" for name, value in at_start)
+            return SetParametersResult(successful=False, reason=f"{', '.join(name for name, _ in at_start)} "
+                                       f"read at start-up: restart the node with --ros-args {overrides}")
+        for spec, value in changed:
+            if spec.on_change is not None:
+                spec.on_change(value)
+        if at_start:       # rclpy drops the reason of a successful set: the log says it
+            node.get_logger().info(f"{', '.join(name for name, _ in at_start)}: applied at the next configure")
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    return None if lifecycle else check_parameters(node, specs)
 
 
 def config_file(package: str, node_name: str) -> pathlib.Path:
@@ -90,9 +220,9 @@ def run_node(node_factory, package: str, node_name: str, args=None, user_errors=
     """The console_scripts entry of every ForceBand node, i.e. what `ros2 run` starts.
 
     The node's YAML (config/<node>.yaml) is loaded first and the user's own --ros-args after it, so a
-    `-p name:=value` or another --params-file overrides the file. A user error (a rejected parameter,
-    or one of `user_errors`: a missing device, checkpoint or bag) ends with its reason and exit code 2,
-    never a traceback."""
+    `-p name:=value` or another --params-file overrides the file. A user error (a ParameterError, a
+    parameter ROS itself cannot parse, or one of `user_errors`: a missing device, checkpoint or bag)
+    ends with its reason and exit code 2, never a traceback."""
     from rclpy.exceptions import ParameterException
 
     defaults = config_file(package, node_name)
@@ -102,6 +232,6 @@ def run_node(node_factory, package: str, node_name: str, args=None, user_errors=
         return spin(node_factory, argv)
     except ParameterException as error:
         print(f"{node_name}: bad parameter: {error}. See {defaults} for the expected types", file=sys.stderr)
-    except tuple(user_errors) as error:
+    except (ParameterError, *user_errors) as error:
         print(f"{node_name}: {error}", file=sys.stderr)
     return 2

@@ -23,14 +23,7 @@ from forceband_emg2force.data import DatasetError, select
 from forceband_emg2force.evaluate import force_metrics, predict_recordings, write_report
 from forceband_emg2force.model import ModelConfig
 from forceband_emg2force.train import TrainConfig, pretrain
-
-CHANNEL_SUBSETS = {
-    4: ("EPL", "ED", "FDS", "FCR"),
-    2: ("ED", "FDS"),
-    1: ("ED",),
-}
-"""Masks of the anatomical layout in the spirit of the paper's baselines: one dorsal channel (extensor
-digitorum), an opposing extensor/flexor pair, and four channels around the wrist."""
+from forceband_emg2force.variants import VARIANT_KEYS, variants
 
 
 @dataclass
@@ -40,26 +33,13 @@ class AblationConfig:
     held_out_users: int = 2
     seed: int = 0
     threads: int = 2
+    variants: tuple = VARIANT_KEYS
+    """Which rows to run (keys of variants()); a subset is a quick look, the quality checks need them all."""
 
-
-@dataclass
-class Variant:
-    name: str
-    layout: str
-    kind: str = "emg2force"
-    overrides: dict = None
-
-
-def variants():
-    return [
-        Variant("full (8 ch anatomical)", "anatomical"),
-        Variant("no IMU", "anatomical", overrides={"use_imu": False}),
-        Variant("no spectrogram", "anatomical", overrides={"use_spectrogram": False}),
-        *(Variant(f"{n} ch (mask)", "anatomical", overrides={"active_channels": list(CHANNEL_SUBSETS[n])})
-          for n in (4, 2, 1)),
-        Variant("8 ch even", "even"),
-        Variant("classical RMS + ridge", "anatomical", kind="ridge"),
-    ]
+    def __post_init__(self):
+        unknown = sorted(set(self.variants) - set(VARIANT_KEYS))
+        if unknown or not self.variants:
+            raise ValueError(f"unknown or no ablation variants {unknown}; choose from {', '.join(VARIANT_KEYS)}")
 
 
 def split_users(recordings, held_out: int, seed: int):
@@ -109,7 +89,7 @@ def run_ablation(recordings, out_dir, config: AblationConfig = AblationConfig(),
     train_users, test_users = split_users(anatomical, config.held_out_users, config.seed)
     log(f"pre-training users {train_users}; held-out users {test_users}")
     rows, reports = [], {}
-    for variant in variants():
+    for variant in (v for v in variants() if v.key in config.variants):
         layout_recordings = select(recordings, layout=variant.layout, with_force=True)
         if not layout_recordings:
             log(f"skipping {variant.name}: no {variant.layout}-layout sessions (simulate with --layout both)")

@@ -15,7 +15,7 @@ from forceband_driver.schema import WINDOW_SAMPLES
 from forceband_emg2force.baseline import RidgeBaseline
 from forceband_emg2force.preprocessing import Preprocessor
 
-FORMAT = "forceband-emg2force/1"
+FORMAT = "forceband-emg2force/2"
 KINDS = ("emg2force", "ridge")
 
 
@@ -106,6 +106,10 @@ def load(path, with_training_state: bool = False):
     except Exception as error:  # torch raises many types for a truncated or foreign file
         raise CheckpointError(f"{path} is not a readable EMG2Force checkpoint ({type(error).__name__}: {error})")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else None
+        if isinstance(found, str) and found.startswith("forceband-emg2force/"):
+            raise CheckpointError(f"{path} was written in checkpoint format {found}, this version reads {FORMAT} "
+                                  "(its preprocessing changed): retrain or recalibrate it with this version")
         raise CheckpointError(f"{path} is not an EMG2Force checkpoint (expected format {FORMAT})")
     preprocessor = Preprocessor.from_dict(payload["preprocessing"])
     common = {"train_config": payload.get("train_config"), "history": payload.get("history")}

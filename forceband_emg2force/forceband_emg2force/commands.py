@@ -6,6 +6,8 @@ import sys
 
 from forceband_driver.forceband_cli import non_negative_int, positive_int
 
+from forceband_emg2force.variants import VARIANT_KEYS
+
 
 def _fail(command: str, error) -> int:
     print(f"forceband {command}: {error}", file=sys.stderr)
@@ -121,7 +123,8 @@ def _ablate(args) -> int:
 
         model_config, train_config = load_config(args.config)
         config = AblationConfig(steps=args.steps, calibration_steps=args.calibration_steps,
-                                held_out_users=args.held_out, seed=args.seed, threads=args.threads)
+                                held_out_users=args.held_out, seed=args.seed, threads=args.threads,
+                                variants=tuple(args.variants))
         result = run_ablation(load_recordings(args.data), args.out, config, model_config, train_config,
                               log=lambda text: print(text, file=sys.stderr))
     except _user_errors() as error:
@@ -216,6 +219,8 @@ def register(subparsers):
     ablate.add_argument("--held-out", type=positive_int, default=2, help="held-out users (default 2)")
     ablate.add_argument("--seed", type=int, default=0)
     ablate.add_argument("--threads", type=positive_int, default=2)
+    ablate.add_argument("--variants", nargs="+", choices=VARIANT_KEYS, default=list(VARIANT_KEYS),
+                        help="rows to run (default all; the quality checks need all of them)")
     ablate.set_defaults(func=_ablate)
 
     label = subparsers.add_parser(

@@ -3,7 +3,9 @@
 `OverlapBlender` turns a stream of preprocessed samples into a force for every sample by running the
 model on overlapping windows and cross-fading them with Hann weights (no seams), finalising samples as
 soon as no later window can cover them; evaluation and bag labeling both use it, so memory stays
-bounded by a few windows whatever the recording length.
+bounded by a few windows whatever the recording length. With background=True one batch of windows is
+predicted on a worker thread while the caller reads and preprocesses the next samples (torch releases
+the GIL), which is what lets offline labeling use both cores.
 
 `StreamingEstimator` is the live core behind emg2force_node: EMG blocks and per-sample IMU go in, a
 ring buffer holds the latest 5-s window, and each inference returns forces for only the samples that
@@ -11,6 +13,7 @@ arrived since the previous one, one block per EMG block with that block's stamp 
 """
 import collections
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +38,7 @@ def blend_weights(window: int) -> np.ndarray:
 class OverlapBlender:
     """Push preprocessed (K, n) blocks, get back finalised (5, m) forces in order; call finish() last."""
 
-    def __init__(self, model: ForceModel, hop: int = None, batch_windows: int = 16):
+    def __init__(self, model: ForceModel, hop: int = None, batch_windows: int = 16, background: bool = False):
         self.model = model
         self.window = model.window
         self.hop = hop or self.window // 2
@@ -52,6 +55,8 @@ class OverlapBlender:
         self._covered_to = 0         # end of the last scheduled window
         self._pending = []           # window starts scheduled but not yet predicted
         self._total = 0
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="overlap-blender") if background else None
+        self._in_flight = None       # (window starts, future) of the batch the worker is predicting
 
     def push(self, x_block: np.ndarray) -> list:
         self._x = np.concatenate([self._x, x_block.astype(np.float32)], axis=1)
@@ -65,7 +70,7 @@ class OverlapBlender:
             self._next_window += self.hop
         if len(self._pending) >= self.batch_windows:
             self._run_pending()
-            return self._emit(self._next_window)
+            return self._emit(self._in_flight[0][0] if self._in_flight else self._next_window)
         return []
 
     def finish(self) -> list:
@@ -75,6 +80,9 @@ class OverlapBlender:
             self._pending.append(self._total - self.window)
             self._covered_to = self._total
         self._run_pending()
+        self._collect_in_flight()
+        if self._worker is not None:
+            self._worker.shutdown()
         return self._emit(self._total)
 
     def _window_input(self, start: int) -> np.ndarray:
@@ -88,14 +96,27 @@ class OverlapBlender:
     def _run_pending(self):
         if not self._pending:
             return
-        predictions = self.model.predict(np.stack([self._window_input(s) for s in self._pending]))
-        for start, prediction in zip(self._pending, predictions):
+        starts, self._pending = self._pending, []
+        windows = np.stack([self._window_input(s) for s in starts])
+        if self._worker is None:
+            self._accumulate(starts, self.model.predict(windows))
+            return
+        self._collect_in_flight()
+        self._in_flight = (starts, self._worker.submit(self.model.predict, windows))
+
+    def _collect_in_flight(self):
+        if self._in_flight is not None:
+            starts, future = self._in_flight
+            self._in_flight = None
+            self._accumulate(starts, future.result())
+
+    def _accumulate(self, starts, predictions):
+        for start, prediction in zip(starts, predictions):
             first = max(start, 0)
             offset = first - start
             begin, end = first - self._acc_start, start + self.window - self._acc_start
             self._sum[:, begin:end] += prediction[:, offset:] * self.weights[offset:]
             self._weight[begin:end] += self.weights[offset:]
-        self._pending = []
 
     def _emit(self, final_to: int) -> list:
         count = final_to - self._acc_start

@@ -5,9 +5,12 @@ EMG is filtered with causal IIR second-order sections whose state is carried acr
 processed in one go and the same session streamed block by block give identical samples: there is no
 zero-phase (filtfilt) filter offline that the live node could not reproduce. Filters: a Butterworth
 high-pass near 20 Hz (removes the electrode DC offset and motion artefacts) and notches at the mains
-frequency and its harmonics below the 125 Hz Nyquist. Every channel is then scaled by statistics fitted
-on training data (per-channel robust scale for EMG, mean/std for IMU) and clipped, so an artefact
-spike cannot dominate a window.
+frequency and its harmonics below the 125 Hz Nyquist. The orientation quaternion enters heading-free
+(its rotation about the vertical removed): which way the user faces says nothing about muscle activity,
+differs between sessions and drifts in a magnetometer-free fusion, while tilt and forearm roll (where
+gravity loads the wrist, how the muscles lie under the band) are what the model needs. Every channel is
+then scaled by statistics fitted on training data (per-channel RMS for EMG, mean/std for IMU) and
+clipped, so an artefact spike cannot dominate a window.
 """
 from dataclasses import asdict, dataclass, field
 
@@ -16,8 +19,33 @@ from scipy import signal
 
 from forceband_driver.schema import IMU_CHANNELS, SAMPLE_RATE_HZ
 
-CLIP_SIGMAS = 8.0
-"""Normalised values are clipped to +-8: real muscle activity stays inside, electrode pops do not."""
+CLIP_SIGMAS = 20.0
+"""Normalised values are clipped to +-20: the strongest contractions reach about 15 times a channel's RMS
+over a recording (measured on the simulated dataset), electrode pops reach hundreds."""
+
+WINSORISE_MADS = 100.0
+"""The EMG RMS is taken after limiting samples to 100 median absolute deviations, so a few electrode pops
+in the fitting data cannot inflate it (real activity peaks near 50 MADs)."""
+
+
+QUATERNION_ROWS = slice(IMU_CHANNELS.index("quat_w"), IMU_CHANNELS.index("quat_z") + 1)
+
+
+def heading_free(imu: np.ndarray) -> np.ndarray:
+    """(D, n) IMU block with its wxyz orientation replaced by the same tilt and roll at zero heading:
+    q' = qz(-yaw) q with yaw the intrinsic Z-Y-X heading of q, so q' = qy(pitch) qx(roll); w >= 0 so q and
+    -q read the same. Closed form, several times faster than a scipy Euler round trip (labeling speed).
+    An all-zero quaternion (a recording without orientation) reads as level."""
+    imu = np.array(imu, dtype=np.float64)
+    w, x, y, z = imu[QUATERNION_ROWS]
+    missing = (w * w + x * x + y * y + z * z) < 1e-12
+    w = np.where(missing, 1.0, w)
+    half_yaw = 0.5 * np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = np.cos(half_yaw), np.sin(half_yaw)
+    level = np.stack([c * w + s * z, c * x + s * y, c * y - s * x, c * z - s * w])
+    level /= np.linalg.norm(level, axis=0, keepdims=True)
+    imu[QUATERNION_ROWS] = level * np.where(level[0] < 0, -1.0, 1.0)
+    return imu
 
 
 @dataclass(frozen=True)
@@ -129,7 +157,7 @@ class Preprocessor:
         if not np.all(np.isfinite(imu)):
             raise ValueError("IMU block contains NaN or infinite samples; repair or drop that recording")
         emg = filtered_emg / np.asarray(self.stats.emg_scale, dtype=np.float32)[:, None]
-        imu = (imu - np.asarray(self.stats.imu_mean, dtype=np.float32)[:, None]) \
+        imu = (heading_free(imu) - np.asarray(self.stats.imu_mean, dtype=np.float32)[:, None]) \
             / np.asarray(self.stats.imu_scale, dtype=np.float32)[:, None]
         return np.clip(np.concatenate([emg, imu]), -CLIP_SIGMAS, CLIP_SIGMAS).astype(np.float32)
 
@@ -139,18 +167,22 @@ class Preprocessor:
 
     def fit(self, recordings) -> NormalisationStats:
         """Fit statistics on an iterable of (emg_uv (C, n), imu (D, n)) recordings. EMG scale is the
-        per-channel median absolute deviation of filtered EMG (robust to artefacts), IMU is mean/std."""
+        per-channel RMS of the filtered EMG (winsorised, see WINSORISE_MADS): a median absolute deviation
+        reflects the rest periods only, and clipping at a multiple of it flattened strong contractions.
+        IMU is mean/std."""
         emg_parts, imu_parts = [], []
         for emg_uv, imu in recordings:
             emg_parts.append(self.filter_emg(emg_uv, StreamState()))
-            imu_parts.append(np.asarray(imu, dtype=np.float64))
+            imu_parts.append(heading_free(imu))
         if not emg_parts:
             raise ValueError("cannot fit normalisation statistics on zero recordings")
         emg = np.concatenate(emg_parts, axis=1)
         imu = np.concatenate(imu_parts, axis=1)
-        mad = np.median(np.abs(emg - np.median(emg, axis=1, keepdims=True)), axis=1) * 1.4826
+        centred = emg - np.median(emg, axis=1, keepdims=True)
+        limit = WINSORISE_MADS * np.median(np.abs(centred), axis=1, keepdims=True)
+        rms = np.sqrt(np.mean(np.clip(centred, -limit, limit) ** 2, axis=1))
         self.stats = NormalisationStats(
-            emg_scale=[float(max(v, 1e-3)) for v in mad],
+            emg_scale=[float(max(v, 1e-3)) for v in rms],
             imu_mean=[float(v) for v in imu.mean(axis=1)],
             imu_scale=[float(max(v, 1e-3)) for v in imu.std(axis=1)],
         )

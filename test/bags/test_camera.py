@@ -56,3 +56,15 @@ def test_missing_devices_and_files_are_clear_errors(tmp_path):
     rgb[:, :, 0] = 255
     decoded = cv2.imdecode(np.frombuffer(encode_jpeg(rgb), np.uint8), cv2.IMREAD_COLOR)
     assert decoded[..., 2].mean() > 240 and decoded[..., 0].mean() < 15     # red stays red (RGB in, BGR file)
+
+
+def test_camera_executable_exits_2_with_the_reason_for_a_bad_parameter():
+    import pathlib
+    import subprocess
+    import sys
+
+    result = subprocess.run([str(pathlib.Path(sys.executable).parent / "camera_node"), "--ros-args", "-p",
+                             "jpeg_quality:=0", "-p", "width:=32"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "jpeg_quality=0 rejected: jpeg_quality must be 1..100" in result.stderr
+    assert "width=32 rejected: width must be 64..7680 pixels" in result.stderr and "Traceback" not in result.stderr

@@ -200,3 +200,16 @@ def test_replay_refuses_a_damaged_bag(tmp_path, bags):
         BagPlayback(tmp_path / "bag")
     with pytest.raises(ReplayError, match="rate"):
         BagPlayback(tmp_path / "bag", rate=0)
+
+
+@pytest.mark.parametrize("executable, overrides, reason", [
+    ("recorder", ["storage:=zip"], "storage='zip' rejected: storage must be one of mcap, sqlite3"),
+    ("recorder", ["flush_period_s:=0.0", "user_id:=7"], "flush_period_s=0.0 rejected: flush_period_s must be > 0 s; "
+                                                       "parameter user_id=7 rejected: it must be a string"),
+    ("replay", ["bag:=absent", "rate:=0"], "rate=0.0 rejected: rate must be > 0 (1.0 = real time)"),
+])
+def test_node_executables_exit_2_with_the_reason_for_a_bad_parameter(tmp_path, executable, overrides, reason):
+    args = [str(VENV_BIN / executable), "--ros-args"] + [word for item in overrides for word in ("-p", item)]
+    result = subprocess.run(args, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert result.returncode == 2 and reason in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and not list(tmp_path.iterdir())      # nothing recorded

@@ -6,17 +6,21 @@
    a FingerForces block is received here - time its EMG block was published (so it includes both DDS
    hops), p50/p99 over --seconds after a warm-up; the node's CPU (psutil, % of one core).
 2. Offline: `forceband label` on a one-hour simulated session bag (one session, no video): wall time
-   -> multiples of real time, and the peak resident memory of the labeling process.
+   of the whole command (interpreter and torch start included) -> multiples of real time, and the peak
+   resident memory of the labeling process. The bag is simulated once and labeled --label-runs times;
+   the median is reported with the load average before each run (the machine is shared).
 3. Training: pre-training samples per second on the CPU (windows of 1250 samples, batch 16), 1 and 2
    threads.
 
     .venv/bin/python test/bench/bench_emg2force.py                  # all three
     .venv/bin/python test/bench/bench_emg2force.py --only live --seconds 20
     .venv/bin/python test/bench/bench_emg2force.py --model user.pt  # a real checkpoint
+    .venv/bin/python test/bench/bench_emg2force.py --only label --label-runs 3 --label-threads 1
 """
 import argparse
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -150,7 +154,7 @@ def bench_live(model_path, seconds: float, warmup_s: float = 6.0):
             "node_reported": node_reports[-1] if node_reports else {}}
 
 
-def bench_label(model_path, hours: float, work: pathlib.Path):
+def bench_label(model_path, hours: float, work: pathlib.Path, runs: int = 1, threads: int = 1):
     from forceband_bags.simulate import simulate_dataset
 
     minutes = hours * 60.0
@@ -161,25 +165,33 @@ def bench_label(model_path, hours: float, work: pathlib.Path):
     simulated_s = time.monotonic() - started
     bag = next(p.parent for p in dataset.rglob("metadata.yaml"))
     bag_bytes = sum(f.stat().st_size for f in bag.iterdir())
-    out = work / "labeled"
-    started = time.monotonic()
-    process = subprocess.Popen([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model", str(model_path),
-                                "--quiet", "--threads", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    watched, peak, rss_trace = psutil.Process(process.pid), 0, []
-    while process.poll() is None:
-        try:
-            rss = watched.memory_info().rss
-        except psutil.NoSuchProcess:
-            break
-        peak = max(peak, rss)
-        rss_trace.append(rss)
-        time.sleep(0.2)
-    wall = time.monotonic() - started
-    if process.returncode != 0:
-        raise RuntimeError(f"forceband label failed: {process.stderr.read().decode()[-2000:]}")
-    quarter = [rss_trace[int(len(rss_trace) * q)] / 2**20 for q in (0.25, 0.5, 0.75)] if rss_trace else []
-    return {"hours": hours, "bag_mib": bag_bytes / 2**20, "simulate_s": simulated_s, "label_wall_s": wall,
-            "x_real_time": hours * 3600.0 / wall, "peak_rss_mib": peak / 2**20, "rss_quartiles_mib": quarter}
+    results = []
+    for run in range(runs):
+        out = work / f"labeled{run}"
+        load = os.getloadavg()[0]
+        started = time.monotonic()
+        process = subprocess.Popen([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model",
+                                    str(model_path), "--quiet", "--threads", str(threads)],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        watched, peak, rss_trace = psutil.Process(process.pid), 0, []
+        while process.poll() is None:
+            try:
+                rss = watched.memory_info().rss
+            except psutil.NoSuchProcess:
+                break
+            peak = max(peak, rss)
+            rss_trace.append(rss)
+            time.sleep(0.05)
+        wall = time.monotonic() - started
+        if process.returncode != 0:
+            raise RuntimeError(f"forceband label failed: {process.stderr.read().decode()[-2000:]}")
+        shutil.rmtree(out)
+        quarter = [rss_trace[int(len(rss_trace) * q)] / 2**20 for q in (0.25, 0.5, 0.75)] if rss_trace else []
+        results.append({"label_wall_s": wall, "x_real_time": hours * 3600.0 / wall, "peak_rss_mib": peak / 2**20,
+                        "rss_quartiles_mib": quarter, "load_before": load})
+    median = sorted(results, key=lambda r: r["label_wall_s"])[len(results) // 2]
+    return {"hours": hours, "bag_mib": bag_bytes / 2**20, "simulate_s": simulated_s, "threads": threads,
+            "runs": results, **median}
 
 
 def bench_training(steps: int):
@@ -209,6 +221,9 @@ def main():
     parser.add_argument("--model", help="checkpoint to use (default: a fresh default-size model)")
     parser.add_argument("--seconds", type=float, default=30.0, help="live measurement length")
     parser.add_argument("--hours", type=float, default=1.0, help="length of the labeled bag")
+    parser.add_argument("--label-runs", type=int, default=1, help="label the simulated bag this many times (median)")
+    parser.add_argument("--label-threads", type=int, default=1, choices=(1, 2),
+                        help="torch threads of `forceband label` (its model worker already overlaps the reading)")
     parser.add_argument("--train-steps", type=int, default=40)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
@@ -221,10 +236,15 @@ def main():
                   f"node CPU {live['node_cpu_percent_of_one_core']:.0f}% of one core; node's own report "
                   f"{live['node_reported']}", flush=True)
         if args.only in (None, "label"):
-            label = bench_label(model, args.hours, work)
-            print(f"label: {label['hours']:g} h bag ({label['bag_mib']:.0f} MiB) in {label['label_wall_s']:.1f} s = "
-                  f"{label['x_real_time']:.0f}x real time, peak RSS {label['peak_rss_mib']:.0f} MiB (at 25/50/75% of the run: "
-                  f"{', '.join(f'{m:.0f}' for m in label['rss_quartiles_mib'])} MiB)", flush=True)
+            label = bench_label(model, args.hours, work, args.label_runs, args.label_threads)
+            for number, run in enumerate(label["runs"], 1):
+                quartiles = ", ".join(f"{m:.0f}" for m in run["rss_quartiles_mib"])
+                print(f"label run {number}: {run['label_wall_s']:.2f} s = {run['x_real_time']:.0f}x real time, "
+                      f"peak RSS {run['peak_rss_mib']:.0f} MiB (25/50/75%: {quartiles} MiB), "
+                      f"load average before {run['load_before']:.2f}", flush=True)
+            print(f"label: {label['hours']:g} h bag ({label['bag_mib']:.0f} MiB), torch threads {label['threads']}, "
+                  f"median of {len(label['runs'])}: {label['label_wall_s']:.2f} s = {label['x_real_time']:.0f}x "
+                  f"real time, peak RSS {label['peak_rss_mib']:.0f} MiB", flush=True)
         if args.only in (None, "train"):
             for name, values in bench_training(args.train_steps).items():
                 print(f"train ({name}): {values['windows_per_s']:.1f} windows/s = {values['samples_per_s']:.0f} "

@@ -1,5 +1,6 @@
 """`forceband emulate` and `forceband demo` as a user runs them: real processes, real ptys, real topics."""
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -61,9 +62,13 @@ def test_demo_runs_non_interactively_and_reports_every_stream():
     assert "Traceback" not in result.stderr
 
 
-def test_node_executable_rejects_a_mistyped_parameter_without_a_traceback(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "forceband_driver.nodes.cyton_node", "--ros-args",
-                             "-p", "gain:=high", "-p", f"port:={tmp_path / 'cyton'}"],
+def test_driver_executable_exits_2_with_the_reason_for_each_bad_parameter():
+    """autostart (the default) with parameters it cannot configure with: the process ends, it does not
+    sit unconfigured reporting errors."""
+    cyton_node = pathlib.Path(sys.executable).parent / "cyton_node"
+    result = subprocess.run([str(cyton_node), "--ros-args", "-p", "gain:=high", "-p", "port:=''"],
                             capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2 and "bad parameter" in result.stderr and "'gain'" in result.stderr
+    assert result.returncode == 2, result.stderr
+    assert "gain='high' rejected: it must be an integer" in result.stderr
+    assert "port='' rejected: set it to the serial device, e.g. port:=/dev/ttyUSB0" in result.stderr
     assert "Traceback" not in result.stderr

@@ -174,17 +174,41 @@ def test_lifecycle_configure_opens_the_port_and_activate_streams(ros_graph, emul
     assert node.link is None
 
 
-def test_invalid_parameters_are_rejected_with_a_reason(ros_graph, tmp_path):
+def test_lifecycle_configure_refuses_invalid_parameters_with_a_reason(ros_graph, tmp_path):
+    """Driven through the lifecycle (autostart false): configure fails and says why on /diagnostics;
+    a valid set is accepted for the next configure. A valid but absent port is no parameter error."""
+    from lifecycle_msgs.msg import State
+    from rclpy.lifecycle import TransitionCallbackReturn
+
     diagnostics = subscribe_diagnostics(ros_graph)
-    node = start_node(ros_graph, "cyton", tmp_path / "cyton", gain=5)
-    assert node.link is None                          # configure refused: nothing opened
+    node = start_node(ros_graph, "cyton", tmp_path / "cyton", gain=5, autostart=False)
+    assert node.trigger_configure() == TransitionCallbackReturn.FAILURE and node.link is None
     assert ros_graph.wait_for(lambda: statuses(diagnostics, "cyton_node: connection"), 5.0)
-    status = statuses(diagnostics, "cyton_node: connection")[0]
-    assert status.level == DiagnosticStatus.ERROR and "gain must be one of" in status.message
+    status = statuses(diagnostics, "cyton_node: connection")[-1]
+    assert status.level == DiagnosticStatus.ERROR and "gain=5 rejected: gain must be one of" in status.message
     result = node.set_parameters([Parameter("block_size", value=0)])[0]
-    assert not result.successful and "block_size" in result.reason
+    assert not result.successful and "block_size=0 rejected" in result.reason
     result = node.set_parameters([Parameter("channel_names", value=["a", "b"])])[0]
-    assert not result.successful and "2 names" in result.reason
+    assert not result.successful and "give 8 names (16 with daisy)" in result.reason
+    eight = [f"E{k}" for k in range(8)]
+    assert node.set_parameters([Parameter("channel_names", value=eight)])[0].successful
+    assert node.set_parameters([Parameter("daisy", value=True)])[0].successful    # names and daisy: at configure
+    assert node.set_parameters([Parameter("gain", value=24)])[0].successful
+    assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+    assert "(daisy=True): give 16 names" in node._config_error
+    assert node.set_parameters([Parameter("daisy", value=False)])[0].successful
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node._state_machine.current_state[0] == State.PRIMARY_STATE_INACTIVE
+    assert ros_graph.wait_for(lambda: any(s.level == DiagnosticStatus.ERROR and "cannot open" in s.message
+                                          for s in statuses(diagnostics, "cyton_node: connection")), 10.0)
+
+
+@pytest.mark.parametrize("kind", sorted(NODE_CLASSES))
+def test_autostart_with_an_invalid_parameter_raises_the_reason(ros_graph, kind):
+    from forceband_driver.ros_common import ParameterError
+
+    with pytest.raises(ParameterError, match=r"port='' rejected: set it to the serial device"):
+        start_node(ros_graph, kind, "")
 
 
 def test_emg_imu_and_force_stamps_line_up_within_one_sample_period(ros_graph, emulate):

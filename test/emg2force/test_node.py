@@ -99,3 +99,25 @@ def test_missing_checkpoint_stops_the_node_with_advice(ros_graph, tmp_path):
 
     with pytest.raises(SetupError, match="forceband train"):
         _start(ros_graph, tmp_path / "absent.pt")
+
+
+def test_rate_hz_is_live_and_the_rest_needs_a_restart(ros_graph, tiny_checkpoint):
+    node = _start(ros_graph, tiny_checkpoint)
+    refused = node.set_parameters([Parameter("rate_hz", value=0.0)])[0]
+    assert not refused.successful and "rate_hz must be in (0, 250] Hz" in refused.reason
+    assert node.set_parameters([Parameter("rate_hz", value=100)])[0].successful
+    assert node._timer.timer_period_ns == 10_000_000
+    restart = node.set_parameters([Parameter("threads", value=2)])[0]
+    assert not restart.successful and "restart the node with --ros-args -p threads:=2" in restart.reason
+
+
+def test_executable_exits_2_with_the_reason_for_bad_parameters():
+    import pathlib
+    import subprocess
+    import sys
+
+    result = subprocess.run([str(pathlib.Path(sys.executable).parent / "emg2force_node"), "--ros-args",
+                             "-p", "rate_hz:=0.0"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "model_path='' rejected: pass a checkpoint" in result.stderr
+    assert "rate_hz=0.0 rejected: rate_hz must be in (0, 250] Hz" in result.stderr and "Traceback" not in result.stderr

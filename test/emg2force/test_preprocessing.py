@@ -77,3 +77,36 @@ def test_bad_input_is_refused_clearly():
         preprocessor.process(emg[:4], imu, StreamState())
     with pytest.raises(ValueError, match="do not match"):
         Preprocessor(ANATOMICAL_CHANNELS, stats=NormalisationStats([1.0] * 3, [0.0] * 10, [1.0] * 10))
+
+
+def test_strong_contractions_keep_their_amplitude():
+    """A recording that rests most of the time: bursts 50 times the rest level must come out 50 times
+    larger, not flattened by a clip tuned to the rest periods."""
+    rng = np.random.default_rng(3)
+    n = 20000
+    level = np.where((np.arange(n) // 1000) % 10 == 9, 150.0, 3.0)
+    emg = (level * rng.standard_normal((8, n))).astype(np.float32)
+    imu = rng.standard_normal((len(IMU_CHANNELS), n)).astype(np.float32)
+    preprocessor = Preprocessor(ANATOMICAL_CHANNELS, FilterConfig(mains_hz=0.0))
+    preprocessor.fit([(emg, imu)])
+    x = preprocessor.process(emg, imu, StreamState())[:8]
+    burst, rest = level == 150.0, (level == 3.0) & (np.arange(n) > 500)
+    ratio = x[:, burst].std(axis=1) / x[:, rest].std(axis=1)
+    assert np.all((ratio > 40) & (ratio < 55)), ratio
+
+
+def test_orientation_enters_without_heading():
+    """Where the user faces is not muscle activity: the same tilt and roll at two headings give the same
+    model input, and q and -q (one rotation) read the same."""
+    from scipy.spatial.transform import Rotation
+
+    preprocessor = _fitted()
+    emg, imu = _raw(500, seed=2)
+    rows = slice(IMU_CHANNELS.index("quat_w"), IMU_CHANNELS.index("quat_z") + 1)
+    inputs = []
+    for yaw, sign in ((0.0, 1.0), (2.1, -1.0)):
+        turned = imu.copy()
+        angles = np.column_stack([np.full(500, yaw), np.linspace(-0.3, 0.2, 500), np.linspace(0.0, 1.4, 500)])
+        turned[rows] = sign * Rotation.from_euler("ZYX", angles).as_quat(scalar_first=True).T
+        inputs.append(preprocessor.process(emg, turned, StreamState()))
+    np.testing.assert_allclose(inputs[0], inputs[1], atol=1e-5)

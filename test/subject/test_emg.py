@@ -141,7 +141,7 @@ def test_sustained_contraction_fatigues_the_muscle():
     model = EmgModel(UserProfile.from_seed(0), "anatomical", 0.0, np.random.default_rng(1), np.random.default_rng(2))
     n = int(180 * FS)
     activation = np.full((n, len(MUSCLES)), 0.3)
-    emg = model.synthesize(activation, np.zeros((n, 3)), np.zeros(n))
+    emg = model.synthesize(activation, np.zeros((n, 3)), np.zeros(n), np.zeros(n))
     x = _band(emg)[:, CH["FDS"]]
     early, late = x[: int(10 * FS)], x[-int(10 * FS):]
     assert late.std() > 1.2 * early.std()
@@ -151,3 +151,26 @@ def test_sustained_contraction_fatigues_the_muscle():
         return (freqs * psd).sum() / psd.sum()
 
     assert mean_frequency(late) < mean_frequency(early) - 2.0
+
+
+def test_forearm_roll_slides_the_muscles_under_the_electrodes():
+    """Limb-position effect: the same FDS activity seen at two forearm rolls reaches the channels in a
+    different proportion (the muscle slides towards the FDP electrode as the forearm supinates)."""
+    from forceband_driver.subject import UserProfile
+    from forceband_driver.subject.constants import MUSCLES
+    from forceband_driver.subject.emg import EmgModel
+
+    n = int(20 * FS)
+    activation = np.zeros((n, len(MUSCLES)))
+    activation[:, MUSCLES.index("FDS")] = 0.3
+
+    def channel_rms(roll_rad):
+        model = EmgModel(UserProfile.from_seed(0), "anatomical", 0.0, np.random.default_rng(1),
+                         np.random.default_rng(2))
+        emg = _band(model.synthesize(activation, np.zeros((n, 3)), np.full(n, roll_rad), np.zeros(n)))
+        return emg[int(2 * FS):].std(axis=0)
+
+    neutral, supinated = channel_rms(0.0), channel_rms(1.2)
+    ratio_neutral = neutral[CH["FDP"]] / neutral[CH["FDS"]]
+    ratio_supinated = supinated[CH["FDP"]] / supinated[CH["FDS"]]
+    assert ratio_supinated > 1.5 * ratio_neutral, (ratio_neutral, ratio_supinated)

@@ -1,6 +1,9 @@
 """The robot-side `forceband` subcommands as a user runs them (subprocesses)."""
+import pathlib
 import subprocess
 import sys
+
+import pytest
 
 CLI = [sys.executable, "-m", "forceband_driver.forceband_cli"]
 
@@ -17,6 +20,18 @@ def test_node_with_a_bad_parameter_exits_with_the_reason():
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2
     assert "max_force_n (3.0) - force_margin_n (2.0) must exceed pregrasp_force_n (5.0)" in completed.stderr
+    assert "Traceback" not in completed.stderr
+
+
+@pytest.mark.parametrize("executable, override, reason", [
+    ("gripper_node", "modbus_slave_id:=0", "modbus_slave_id=0 rejected: modbus_slave_id must be 1..247"),
+    ("arm_node", "rate_hz:=5", "rate_hz=5.0 rejected: rate_hz must be within 10..500 Hz"),
+    ("plan_player_node", "plan:=fly", "plan='fly' rejected: plan must be one of"),
+])
+def test_node_executables_exit_2_with_the_reason_for_a_bad_parameter(executable, override, reason):
+    completed = subprocess.run([str(pathlib.Path(sys.executable).parent / executable), "--ros-args", "-p", override],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2 and reason in completed.stderr, completed.stderr
     assert "Traceback" not in completed.stderr
 
 

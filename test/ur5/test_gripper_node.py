@@ -82,7 +82,7 @@ def test_nothing_listening_is_a_clear_fault(ros_graph):
 
 
 def test_rejects_a_bad_parameter(ros_graph):
-    from forceband_ur5.nodes.params import ParameterError
+    from forceband_driver.ros_common import ParameterError
 
     with pytest.raises(ParameterError, match="transport must be 'urcap' or 'modbus'"):
         GripperNode(context=ros_graph.context, parameter_overrides=[Parameter("transport", value="usb")])

@@ -60,7 +60,7 @@ def test_paxini_backend_reads_four_boards_over_ptys(ros_graph):
 
 
 def test_paxini_backend_needs_one_jaw_per_board(ros_graph):
-    from forceband_ur5.nodes.params import ParameterError
+    from forceband_driver.ros_common import ParameterError
 
     with pytest.raises(ParameterError, match="one jaw per Paxini board"):
         TipForceNode(context=ros_graph.context, parameter_overrides=[
@@ -68,7 +68,7 @@ def test_paxini_backend_needs_one_jaw_per_board(ros_graph):
 
 
 def test_rate_below_200_hz_is_rejected(ros_graph):
-    from forceband_ur5.nodes.params import ParameterError
+    from forceband_driver.ros_common import ParameterError
 
     with pytest.raises(ParameterError, match="at least 200"):
         TipForceNode(context=ros_graph.context, parameter_overrides=[Parameter("rate_hz", value=50.0)])

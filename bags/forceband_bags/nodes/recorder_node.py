@@ -6,13 +6,13 @@ per-topic counts and first_sample_index gaps go to the log and to /diagnostics.
 """
 import pathlib
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from forceband_bags.recorder import STORAGES, STREAM_TOPIC_TYPES, BagRecorder, RecorderError, default_bag_name
 from forceband_bags.ros_types import message_class
 from forceband_bags.session import SessionMetadata, SessionMetadataError
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
+from forceband_driver.ros_common import (STREAM_QOS, DiagnosticsPublisher, ParameterError, ParameterSpec,
+                                         declare_parameters, non_empty, non_negative, positive, run_node)
 
 NODE_NAME = "recorder"
 SESSION_PARAMETERS = ("user_id", "electrode_layout", "session_kind", "action", "gesture", "object_name",
@@ -22,50 +22,49 @@ SESSION_PARAMETERS = ("user_id", "electrode_layout", "session_kind", "action", "
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        describe = lambda text: ParameterDescriptor(description=text)  # noqa: E731
-        self.declare_parameter("output_dir", "forceband_bags", describe("directory that receives the bag"))
-        self.declare_parameter("bag_name", "", describe("bag directory name; empty: <user>_<kind>_<UTC time>"))
-        self.declare_parameter("storage", "mcap", describe("mcap (default) or sqlite3"))
-        self.declare_parameter("topics", list(STREAM_TOPIC_TYPES), describe("session streams to record"))
-        self.declare_parameter("extra_topics", [""], describe("more topics, any type found in the graph"))
-        self.declare_parameter("flush_period_s", 1.0, describe("longest data loss on SIGKILL / power loss"))
-        self.declare_parameter("fsync", False, describe("also force every flush to the disk"))
-        self.declare_parameter("report_period_s", 2.0, describe("period of /diagnostics reports"))
-        self.declare_parameter("duration_s", 0.0, describe("stop after this long; 0 records until Ctrl-C"))
         defaults = SessionMetadata()
-        for name in SESSION_PARAMETERS:
-            self.declare_parameter(name, getattr(defaults, name), describe(f"session metadata: {name}"))
-
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
-        storage = value("storage")
-        if storage not in STORAGES:
-            raise RecorderError(f"parameter storage={storage!r}: choose one of {', '.join(STORAGES)}")
-        unknown = [t for t in value("topics") if t not in STREAM_TOPIC_TYPES]
-        if unknown:
-            raise RecorderError(f"topics {unknown} have no fixed type: list them in extra_topics instead")
+        value = declare_parameters(self, (
+            ParameterSpec("output_dir", "forceband_bags", "directory that receives the bag", non_empty,
+                          "output_dir must name a directory, e.g. output_dir:=forceband_bags"),
+            ParameterSpec("bag_name", "", "bag directory name; empty: <user>_<kind>_<UTC time>"),
+            ParameterSpec("storage", "mcap", "mcap (default) or sqlite3", lambda v: v in STORAGES,
+                          f"storage must be one of {', '.join(STORAGES)}"),
+            ParameterSpec("topics", list(STREAM_TOPIC_TYPES), "session streams to record",
+                          lambda v: set(v) <= set(STREAM_TOPIC_TYPES),
+                          f"topics must be among {', '.join(STREAM_TOPIC_TYPES)}; list other topics in extra_topics"),
+            ParameterSpec("extra_topics", [""], "more topics, any type found in the graph"),
+            ParameterSpec("flush_period_s", 1.0, "longest data loss on SIGKILL / power loss", positive,
+                          "flush_period_s must be > 0 s"),
+            ParameterSpec("fsync", False, "also force every flush to the disk"),
+            ParameterSpec("report_period_s", 2.0, "period of /diagnostics reports", positive,
+                          "report_period_s must be > 0 s"),
+            ParameterSpec("duration_s", 0.0, "stop after this long; 0 records until Ctrl-C", non_negative,
+                          "duration_s must be >= 0 (0: until Ctrl-C)"),
+        ) + tuple(ParameterSpec(name, getattr(defaults, name), f"session metadata: {name}")
+                  for name in SESSION_PARAMETERS))
         try:
-            self.session = SessionMetadata.from_mapping({name: value(name) for name in SESSION_PARAMETERS})
+            self.session = SessionMetadata.from_mapping({name: value[name] for name in SESSION_PARAMETERS})
         except SessionMetadataError as error:
-            raise RecorderError(f"session metadata parameters: {error}") from error
-        path = pathlib.Path(value("output_dir")).expanduser() / (value("bag_name") or default_bag_name(self.session))
+            raise ParameterError(f"session metadata parameters: {error}") from error
+        path = pathlib.Path(value["output_dir"]).expanduser() / (value["bag_name"] or default_bag_name(self.session))
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise RecorderError(f"cannot create the output directory {path.parent}: {error.strerror}") from error
-        self.recorder = BagRecorder(path, self.session, storage=storage, flush_period_s=value("flush_period_s"),
-                                    fsync=value("fsync"))
+        self.recorder = BagRecorder(path, self.session, storage=value["storage"],
+                                    flush_period_s=value["flush_period_s"], fsync=value["fsync"])
         self.recorder.open(self.get_clock().now().nanoseconds)
         self.failure = ""
         self._diagnostics = DiagnosticsPublisher(self, hardware_id=str(path))
         self._subscriptions_by_topic = {}
-        for topic in value("topics"):
+        for topic in value["topics"]:
             self._subscribe(topic, STREAM_TOPIC_TYPES[topic])
-        self._pending_topics = [t for t in value("extra_topics") if t and t not in self._subscriptions_by_topic]
+        self._pending_topics = [t for t in value["extra_topics"] if t and t not in self._subscriptions_by_topic]
         if self._pending_topics:
             self.create_timer(0.2, self._discover_topics)
-        self.create_timer(value("report_period_s"), self._report)
-        if value("duration_s") > 0:
-            self.create_timer(value("duration_s"), self._stop)
+        self.create_timer(value["report_period_s"], self._report)
+        if value["duration_s"] > 0:
+            self.create_timer(value["duration_s"], self._stop)
         self.get_logger().info(f"recording {', '.join(self._subscriptions_by_topic)} to {path}")
 
     def _subscribe(self, topic: str, msgtype: str):

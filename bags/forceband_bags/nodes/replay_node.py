@@ -2,14 +2,14 @@
 so every downstream node runs on a recorded session exactly as on the band."""
 import threading
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from forceband_bags.replay import BagPlayback, ReplayError
 from forceband_bags.ros_types import message_class
 from forceband_bags.session import SESSION_TOPIC
-from forceband_driver.ros_common import STREAM_QOS, run_node
+from forceband_driver.ros_common import (STREAM_QOS, ParameterSpec, declare_parameters, non_empty, non_negative,
+                                         positive, run_node)
 
 NODE_NAME = "replay"
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -19,18 +19,19 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabi
 class ReplayNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        describe = lambda text: ParameterDescriptor(description=text)  # noqa: E731
-        self.declare_parameter("bag", "", describe("rosbag2 directory to replay"))
-        self.declare_parameter("rate", 1.0, describe("playback speed; 2.0 = twice real time"))
-        self.declare_parameter("topics", [""], describe("topics to replay; empty: all"))
-        self.declare_parameter("loop", False, describe("start over at the end"))
-        self.declare_parameter("start_delay_s", 0.5, describe("wait for subscribers to connect before playing"))
-        self.declare_parameter("exit_when_done", True, describe("shut down after the last message"))
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
-        if not value("bag"):
-            raise ReplayError("parameter bag is empty: pass the rosbag2 directory to replay")
-        self.playback = BagPlayback(value("bag"), rate=value("rate"), topics=[t for t in value("topics") if t],
-                                    loop=value("loop"))
+        value = declare_parameters(self, (
+            ParameterSpec("bag", "", "rosbag2 directory to replay", non_empty,
+                          "pass the rosbag2 directory to replay, e.g. -p bag:=forceband_bags/user03_calibration_..."),
+            ParameterSpec("rate", 1.0, "playback speed; 2.0 = twice real time", positive,
+                          "rate must be > 0 (1.0 = real time)"),
+            ParameterSpec("topics", [""], "topics to replay; empty: all"),
+            ParameterSpec("loop", False, "start over at the end"),
+            ParameterSpec("start_delay_s", 0.5, "wait for subscribers to connect before playing", non_negative,
+                          "start_delay_s must be >= 0 s"),
+            ParameterSpec("exit_when_done", True, "shut down after the last message"),
+        ))
+        self.playback = BagPlayback(value["bag"], rate=value["rate"], topics=[t for t in value["topics"] if t],
+                                    loop=value["loop"])
         self._publishers_by_topic = {}
         for topic, msgtype in self.playback.topics.items():
             try:
@@ -41,8 +42,8 @@ class ReplayNode(Node):
         self.published = 0
         self.finished = threading.Event()
         self._stop = threading.Event()
-        self._start_delay = value("start_delay_s")
-        self._exit_when_done = value("exit_when_done")
+        self._start_delay = value["start_delay_s"]
+        self._exit_when_done = value["exit_when_done"]
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 

@@ -5,12 +5,12 @@ Parameters: config/camera_node.yaml."""
 import threading
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage
 
 from forceband_driver.camera import CameraError, encode_jpeg, open_source
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
+from forceband_driver.ros_common import (STREAM_QOS, DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
+                                         non_negative, run_node)
 from forceband_driver.schema import FRAME_CAMERA, TOPIC_CAMERA
 
 NODE_NAME = "camera_node"
@@ -19,30 +19,29 @@ NODE_NAME = "camera_node"
 class CameraNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        describe = lambda text: ParameterDescriptor(description=text)  # noqa: E731
-        self.declare_parameter("source", "synthetic", describe("synthetic, /dev/videoN or a video file path"))
-        self.declare_parameter("width", 640, describe("frame width (pixels)"))
-        self.declare_parameter("height", 480, describe("frame height (pixels)"))
-        self.declare_parameter("fps", 30.0, describe("frames per second (a file's own rate wins)"))
-        self.declare_parameter("jpeg_quality", 85, describe("JPEG quality 1..100"))
-        self.declare_parameter("frame_id", FRAME_CAMERA, describe("frame of the egocentric camera"))
-        self.declare_parameter("loop", True, describe("restart a video file at its end"))
-        self.declare_parameter("user_index", 0, describe("synthetic source: which simulated user"))
-        self.declare_parameter("seed", 0, describe("synthetic source: activity seed"))
-        value = lambda name: self.get_parameter(name).value  # noqa: E731
-        width, height, fps, quality = value("width"), value("height"), value("fps"), value("jpeg_quality")
-        if not (64 <= width <= 7680 and 48 <= height <= 4320):
-            raise CameraError(f"frame size {width}x{height} outside 64x48 .. 7680x4320")
-        if not 0 < fps <= 240:
-            raise CameraError(f"fps must be in (0, 240], got {fps}")
-        if not 1 <= quality <= 100:
-            raise CameraError(f"jpeg_quality must be 1..100, got {quality}")
-        self._source = open_source(value("source"), width, height, fps, value("loop"), value("user_index"),
-                                   value("seed"))
-        self._period_s = 1.0 / getattr(self._source, "fps", fps)
-        self._quality, self._frame_id = quality, value("frame_id")
+        p = declare_parameters(self, (
+            ParameterSpec("source", "synthetic", "synthetic, /dev/videoN or a video file path", non_empty,
+                          "source must be synthetic, a V4L2 device such as /dev/video0 or a video file path"),
+            ParameterSpec("width", 640, "frame width (pixels)", lambda v: 64 <= v <= 7680,
+                          "width must be 64..7680 pixels"),
+            ParameterSpec("height", 480, "frame height (pixels)", lambda v: 48 <= v <= 4320,
+                          "height must be 48..4320 pixels"),
+            ParameterSpec("fps", 30.0, "frames per second (a file's own rate wins)", lambda v: 0 < v <= 240,
+                          "fps must be in (0, 240]"),
+            ParameterSpec("jpeg_quality", 85, "JPEG quality", lambda v: 1 <= v <= 100, "jpeg_quality must be 1..100"),
+            ParameterSpec("frame_id", FRAME_CAMERA, "frame of the egocentric camera", non_empty,
+                          f"frame_id must name the camera's frame, e.g. {FRAME_CAMERA}"),
+            ParameterSpec("loop", True, "restart a video file at its end"),
+            ParameterSpec("user_index", 0, "synthetic source: which simulated user", non_negative,
+                          "user_index must be >= 0"),
+            ParameterSpec("seed", 0, "synthetic source: activity seed"),
+        ))
+        self._source = open_source(p["source"], p["width"], p["height"], p["fps"], p["loop"], p["user_index"],
+                                   p["seed"])
+        self._period_s = 1.0 / getattr(self._source, "fps", p["fps"])
+        self._quality, self._frame_id = p["jpeg_quality"], p["frame_id"]
         self._publisher = self.create_publisher(CompressedImage, TOPIC_CAMERA, STREAM_QOS)
-        self._diagnostics = DiagnosticsPublisher(self, hardware_id=value("source"))
+        self._diagnostics = DiagnosticsPublisher(self, hardware_id=p["source"])
         self.frames = 0
         self._failure = ""
         self._stop = threading.Event()

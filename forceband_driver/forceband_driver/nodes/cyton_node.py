@@ -9,11 +9,12 @@ from forceband_msgs.msg import EmgSamples
 from forceband_driver.cyton import protocol
 from forceband_driver.cyton.session import CytonSession
 from forceband_driver.nodes.driver_node import DriverNode, main_for
-from forceband_driver.ros_common import STREAM_QOS
+from forceband_driver.ros_common import STREAM_QOS, ParameterError, ParameterSpec
 from forceband_driver.schema import ANATOMICAL_CHANNELS, FRAME_EMG, TOPIC_EMG
 from forceband_driver.stream import BlockAssembler
 
 DAISY_DEFAULT_NAMES = ANATOMICAL_CHANNELS + tuple(f"CH{n}" for n in range(9, 17))
+BOARD = protocol.CHANNELS_PER_BOARD
 
 
 class CytonNode(DriverNode):
@@ -23,33 +24,33 @@ class CytonNode(DriverNode):
     def __init__(self, **kwargs):
         super().__init__(self.default_name, **kwargs)
 
-    def declare_device_parameters(self):
-        self._describe("gain", protocol.DEFAULT_GAIN, f"ADS1299 gain, one of {sorted(protocol.GAIN_CODES)}")
-        self._describe("daisy", False, "Daisy module fitted: 16 channels at 125 Hz")
-        self._describe("channel_names", [""], "names of channels 1..8 (1..16 with daisy); [''] = the "
-                       "anatomical layout (and CH9..CH16)")
-        self._describe("block_size", 10, "samples per EmgSamples message")
+    def device_parameters(self):
+        gains = sorted(protocol.GAIN_CODES)
+        return (
+            ParameterSpec("gain", protocol.DEFAULT_GAIN, "ADS1299 gain", lambda v: v in protocol.GAIN_CODES,
+                          f"gain must be one of {gains}"),
+            ParameterSpec("daisy", False, "Daisy module fitted: 16 channels at 125 Hz"),
+            ParameterSpec("channel_names", [""], "names of channels 1..8 (1..16 with daisy); [''] = the "
+                          "anatomical layout (and CH9..CH16)",
+                          lambda v: len([n for n in v if n]) in (0, BOARD, 2 * BOARD),
+                          f"give {BOARD} names ({2 * BOARD} with daisy) or [''] for the anatomical layout"),
+            ParameterSpec("block_size", 10, "samples per EmgSamples message", lambda v: 1 <= v <= 1000,
+                          "block_size must be 1..1000 samples"),
+        )
 
     def channel_names(self):
-        names = [name for name in self.param("channel_names") if name]
+        names = [name for name in self.param("channel_names") or () if name]
         if names:
             return names
         return list(DAISY_DEFAULT_NAMES if self.param("daisy") else ANATOMICAL_CHANNELS)
 
-    def check_parameter(self, name, value):
-        if name == "gain" and value not in protocol.GAIN_CODES:
-            return f"gain must be one of {sorted(protocol.GAIN_CODES)}"
-        if name == "block_size" and not 1 <= value <= 1000:
-            return "block_size must be 1..1000 samples"
-        if name in ("channel_names", "daisy"):
-            names = [n for n in (value if name == "channel_names" else self.param("channel_names")) if n]
-            daisy = value if name == "daisy" else self.param("daisy")
-            expected = 16 if daisy else 8
-            if names and len(names) != expected:
-                return f"channel_names has {len(names)} names but the board has {expected} channels (daisy={daisy})"
-        return super().check_parameter(name, value)
-
     def make_session(self, on_runs):
+        """channel_names and daisy are checked together here, at configure, so either may be set first."""
+        names = [name for name in self.param("channel_names") or () if name]
+        expected = 2 * BOARD if self.param("daisy") else BOARD
+        if names and len(names) != expected:
+            raise ParameterError(f"channel_names has {len(names)} names but the board has {expected} channels "
+                                 f"(daisy={self.param('daisy')}): give {expected} names or ['']")
         return CytonSession(self.param("gain"), self.param("daisy"), on_runs)
 
     def make_publishers(self):

@@ -4,16 +4,19 @@ configure: validate the parameters, start the reader thread (it opens the port, 
 reconnects by itself; a wrong port is a diagnostics error, never a crash); activate: stream;
 deactivate: stop streaming; cleanup: close the port. The reader thread stamps samples at read
 time and hands them over through a guard condition, so publishing happens in the executor.
-With `autostart` (default) the node configures and activates itself, so `ros2 run` just works.
+With `autostart` (default) the node configures and activates itself, so `ros2 run` just works, and
+a parameter it cannot configure with ends the process (ParameterError: exit code 2 with the reason);
+driven through the lifecycle, configure returns FAILURE instead and /diagnostics reports why.
+A parameter set while running is checked at once and applied at the next configure.
 """
 import collections
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.lifecycle.node import LifecycleState
 
-from forceband_driver.ros_common import DiagnosticsPublisher, run_node
+from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterError, ParameterSpec, check_parameters,
+                                         declare_parameters, non_empty, positive, run_node)
 from forceband_driver.serial_link import SerialLink
 
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -21,22 +24,25 @@ LINK_LEVELS = {"streaming": "ok", "connected": "warn", "connecting": "warn", "er
 
 
 class DriverNode(LifecycleNode):
-    """Subclasses set `device_name`, declare extra parameters in `declare_device_parameters`,
-    check them in `check_parameter`, build their session in `make_session(on_runs)`, create
+    """Subclasses set `device_name`, list their extra parameters in `device_parameters`, build their
+    session in `make_session(on_runs)` (ParameterError for a combination it cannot run), create
     publishers in `make_publishers` and publish stamped runs in `publish_runs`."""
 
     device_name = "device"
 
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
-        self._declared = []
-        self._describe("port", "", "serial device of the board, e.g. /dev/ttyUSB0 or an emulator link")
-        self._describe("baudrate", 115200, "serial baud rate")
-        self._describe("autostart", True, "configure and activate at start-up (false: drive the lifecycle yourself)")
-        self._describe("retry_s", 1.0, "seconds between reconnection attempts")
-        self._describe("stall_timeout_s", 2.0, "seconds without data while streaming before reconnecting")
-        self.declare_device_parameters()
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._parameter_specs = (
+            ParameterSpec("port", "", "serial device of the board, e.g. /dev/ttyUSB0 or an emulator link",
+                          non_empty, "set it to the serial device, e.g. port:=/dev/ttyUSB0"),
+            ParameterSpec("baudrate", 115200, "serial baud rate", positive, "baudrate must be > 0"),
+            ParameterSpec("autostart", True,
+                          "configure and activate at start-up (false: drive the lifecycle yourself)"),
+            ParameterSpec("retry_s", 1.0, "seconds between reconnection attempts", positive, "retry_s must be > 0"),
+            ParameterSpec("stall_timeout_s", 2.0, "seconds without data while streaming before reconnecting",
+                          positive, "stall_timeout_s must be > 0"),
+        ) + tuple(self.device_parameters())
+        declare_parameters(self, self._parameter_specs, lifecycle=True)
         self.link = None
         self.session = None
         self._runs = collections.deque()
@@ -47,48 +53,25 @@ class DriverNode(LifecycleNode):
         self._last_dropped = 0
         self._config_error = ""
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
-        if self.get_parameter("autostart").value:
-            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-                self.trigger_activate()
+        if self.param("autostart"):
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                self.destroy_node()
+                raise ParameterError(self._config_error)
+            self.trigger_activate()
 
-    def _describe(self, name, default, description):
-        self.declare_parameter(name, default, ParameterDescriptor(description=description))
-        self._declared.append(name)
-
-    def declare_device_parameters(self):
-        pass
-
-    def check_parameter(self, name: str, value):
-        """Reason why `value` is not acceptable for `name`, or None."""
-        if name == "port" and not str(value).strip():
-            return "port is empty: set it to the serial device, e.g. port:=/dev/ttyUSB0"
-        if name in ("retry_s", "stall_timeout_s") and not value > 0:
-            return f"{name} must be > 0"
-        if name == "baudrate" and value <= 0:
-            return "baudrate must be > 0"
-        return None
-
-    def _on_set_parameters(self, parameters):
-        for parameter in parameters:
-            reason = self.check_parameter(parameter.name, parameter.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
-        return SetParametersResult(successful=True, reason="applied at the next configure")
+    def device_parameters(self):
+        """The subclass's ParameterSpecs, declared after the shared ones."""
+        return ()
 
     def param(self, name):
         return self.get_parameter(name).value
 
     # lifecycle ---------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        for name in self._declared:
-            reason = self.check_parameter(name, self.param(name))
-            if reason:
-                self._config_error = f"invalid parameter {name}={self.param(name)!r}: {reason}"
-                self.get_logger().error(self._config_error)
-                return TransitionCallbackReturn.FAILURE
         try:
+            check_parameters(self, self._parameter_specs)
             self.session = self.make_session(self._receive)
-        except ValueError as error:
+        except ValueError as error:         # ParameterError, or a session that cannot be built as configured
             self._config_error = str(error)
             self.get_logger().error(self._config_error)
             return TransitionCallbackReturn.FAILURE

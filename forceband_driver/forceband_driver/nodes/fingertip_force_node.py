@@ -11,7 +11,7 @@ from forceband_driver.fsr.calibration import FsrCalibration
 from forceband_driver.mcu import framing
 from forceband_driver.mcu.session import McuSession
 from forceband_driver.nodes.driver_node import DriverNode, main_for
-from forceband_driver.ros_common import STREAM_QOS, config_file
+from forceband_driver.ros_common import STREAM_QOS, ParameterError, ParameterSpec, config_file
 from forceband_driver.schema import FRAME_FINGERTIPS, TOPIC_FINGERTIP_FORCE
 from forceband_driver.stream import BlockAssembler
 
@@ -23,19 +23,21 @@ class FingertipForceNode(DriverNode):
     def __init__(self, **kwargs):
         super().__init__(self.default_name, **kwargs)
 
-    def declare_device_parameters(self):
-        self._describe("calibration_file", "", "per-sensor ADC -> N table (YAML); '' = the packaged "
-                       "config/fsr_calibration.yaml")
-        self._describe("block_size", 10, "samples per FingerForces message")
-
-    def check_parameter(self, name, value):
-        if name == "block_size" and not 1 <= value <= 1000:
-            return "block_size must be 1..1000 samples"
-        return super().check_parameter(name, value)
+    def device_parameters(self):
+        return (
+            ParameterSpec("calibration_file", "", "per-sensor ADC -> N table (YAML); '' = the packaged "
+                          "config/fsr_calibration.yaml"),
+            ParameterSpec("block_size", 10, "samples per FingerForces message", lambda v: 1 <= v <= 1000,
+                          "block_size must be 1..1000 samples"),
+        )
 
     def make_session(self, on_runs):
         path = self.param("calibration_file") or config_file("forceband_driver", "fsr_calibration")
-        self.calibration = FsrCalibration.from_yaml(path)
+        try:
+            self.calibration = FsrCalibration.from_yaml(path)
+        except ValueError as error:
+            raise ParameterError(f"parameter calibration_file={self.param('calibration_file')!r} rejected: "
+                                 f"{error}") from None
         return McuSession(framing.FSR_DEVICE, framing.FSR_PAYLOAD, self.calibration.to_newtons, on_runs)
 
     def make_publishers(self):

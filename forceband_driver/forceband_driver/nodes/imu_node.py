@@ -8,7 +8,7 @@ from forceband_driver.imu.fusion import OrientationFilter
 from forceband_driver.mcu import framing
 from forceband_driver.mcu.session import McuSession, decode_imu
 from forceband_driver.nodes.driver_node import DriverNode, main_for
-from forceband_driver.ros_common import STREAM_QOS
+from forceband_driver.ros_common import STREAM_QOS, ParameterSpec, non_empty
 from forceband_driver.schema import FRAME_IMU, TOPIC_IMU
 
 
@@ -19,13 +19,9 @@ class ImuNode(DriverNode):
     def __init__(self, **kwargs):
         super().__init__(self.default_name, **kwargs)
 
-    def declare_device_parameters(self):
-        self._describe("frame_id", FRAME_IMU, "frame of the IMU on the band")
-
-    def check_parameter(self, name, value):
-        if name == "frame_id" and not value:
-            return "frame_id must not be empty"
-        return super().check_parameter(name, value)
+    def device_parameters(self):
+        return (ParameterSpec("frame_id", FRAME_IMU, "frame of the IMU on the band", non_empty,
+                              f"frame_id must name the IMU's frame, e.g. {FRAME_IMU}"),)
 
     def make_session(self, on_runs):
         session = McuSession(framing.IMU_DEVICE, framing.IMU_PAYLOAD, decode_imu, on_runs)

@@ -16,7 +16,8 @@ The chain, one module per stage:
              which only the IMU can explain. sEMG leads force (electromechanical delay, twitch dynamics).
   emg      - each muscle is band-limited Gaussian noise (20-60 Hz slow units, 55-120 Hz fast units) whose
              high-band share grows with activation (recruitment), scaled by activation; electrodes see a
-             spatial mixture set by where they sit around the forearm (crosstalk); per-user band rotation
+             spatial mixture set by where they sit around the forearm (crosstalk), and the muscles slide
+             under the band as the forearm rolls (the limb-position effect); per-user band rotation
              and jitter, channel gains, DC offsets with drift, 50/60 Hz hum with a harmonic, a 1-3 uV noise
              floor and low-frequency motion artifacts from wrist acceleration and roll; fatigue under
              sustained activity; each session re-dons the band (small rotation, gain and offset changes).

@@ -78,9 +78,9 @@ SUPPORT_RAMP_M = (0.07, 0.13)
 """Wrist heights over which the forearm goes from lying on the table (postural load x 0.05) to held up in
 the air (x 1): the resting forearm carries almost no postural load."""
 
-POSTURAL_TORQUE_REF_NM = 3.0
-"""Wrist torque that needs full activation of the postural muscles in this model (well below wrist MVC,
-because the model's postural muscles are only a part of the wrist's muscle mass)."""
+POSTURAL_TORQUE_REF_NM = 2.0
+"""Wrist torque that needs full activation of one postural muscle in this model: wrist extension MVC is
+about 7-9 Nm, shared by ECR (longus and brevis), ECU and ED, so each carries about 2 Nm at full effort."""
 
 FINGER_MVC_N = np.array([40.0, 30.0, 28.0, 20.0, 14.0])
 """Maximal fingertip force per finger (FINGERS order) of an average user; forces are normalised by it."""
@@ -246,6 +246,12 @@ spacing; the even band's electrodes sit on the tendinous distal wrist and see a 
 
 VOLUME_CONDUCTION_FLOOR = 0.04
 """Every electrode picks up at least this fraction of every muscle through volume conduction."""
+
+MUSCLE_SLIDE_PER_ROLL = 0.25
+"""Limb-position effect (Fougner et al. 2011): when the forearm pronates or supinates, the radius turns over
+the ulna and the muscles slide around the forearm under the skin-fixed band, about a quarter of the roll
+(a centimetre for a 40-50 degree turn of a 17 cm forearm). A fixed map from channels to muscles is only right
+in the posture it was fitted in; the IMU's orientation says which map holds now."""
 
 ELECTRODE_JITTER_DEG = 4.0
 """Per-user, per-electrode placement error (std) around the intended site."""

@@ -29,13 +29,17 @@ def electrode_angles_deg(user, layout, donning_deg=0.0):
     return intended + user.band_rotation_deg + donning_deg + user.electrode_jitter_deg
 
 
-def mixing_matrix(user, layout, donning_deg=0.0):
-    """Gain from each muscle source (columns, MUSCLES) to each electrode (rows, the layout's channels)."""
+def mixing_matrix(user, layout, donning_deg=0.0, roll_rad=0.0):
+    """Gain from each muscle source (columns, MUSCLES) to each electrode (rows, the layout's channels).
+
+    roll_rad, a scalar or (n,) forearm roll, slides the muscles under the band (MUSCLE_SLIDE_PER_ROLL);
+    for n rolls the result is (n, channels, sources), one mixing per sample."""
     angles = electrode_angles_deg(user, layout, donning_deg)
-    offset = _angle_difference_deg(angles[:, None], k.MUSCLE_ANGLE_DEG[None, :])
+    muscles = k.MUSCLE_ANGLE_DEG + k.MUSCLE_SLIDE_PER_ROLL * np.degrees(np.asarray(roll_rad, float))[..., None]
+    offset = _angle_difference_deg(angles[:, None], muscles[..., None, :])
     pickup = np.exp(-0.5 * (offset / k.PICKUP_WIDTH_DEG[layout]) ** 2)
     gain = k.VOLUME_CONDUCTION_FLOOR + (1 - k.VOLUME_CONDUCTION_FLOOR) * pickup
-    gain = gain * (k.MUSCLE_DEPTH_ATTENUATION * k.LAYOUT_VISIBILITY[layout])[None, :]
+    gain = gain * k.MUSCLE_DEPTH_ATTENUATION * k.LAYOUT_VISIBILITY[layout]
     return gain * user.channel_gain[:, None]
 
 
@@ -49,10 +53,10 @@ class EmgModel:
         self.user = user
         donning_deg = sensor_rng.normal(0.0, k.DONNING_ROTATION_DEG)
         contact_gain = sensor_rng.lognormal(0.0, k.DONNING_GAIN_SPREAD, len(user.channel_gain))
-        self.mixing = mixing_matrix(user, layout, donning_deg) * contact_gain[:, None]
+        self.layout, self.donning_deg, self.contact_gain = layout, donning_deg, contact_gain
         self.dc_offset_uv = user.dc_offset_uv + sensor_rng.normal(0.0, k.DONNING_DC_OFFSET_UV, len(user.dc_offset_uv))
         self.mains_hz = mains_hz
-        sources, channels = len(k.MUSCLES), self.mixing.shape[0]
+        sources, channels = len(k.MUSCLES), len(contact_gain)
         self.low_units = FilteredNoise(source_rng, sources, k.EMG_LOW_BAND_HZ)
         self.high_units = FilteredNoise(source_rng, sources, k.EMG_HIGH_BAND_HZ)
         self.sensor_rng = sensor_rng
@@ -63,8 +67,13 @@ class EmgModel:
         self.fatigue_state = np.zeros((1, sources))
         self.sample_index = 0
 
-    def synthesize(self, activation, dynamic_accel_sensor, roll_rate_rads):
-        """activation (n, sources); dynamic_accel_sensor (n, 3) m/s^2; roll_rate_rads (n,) -> (n, channels) uV."""
+    def mixing(self, roll_rad=0.0):
+        """This donning's muscle-to-electrode gains at a forearm roll (scalar or (n,) radians)."""
+        return mixing_matrix(self.user, self.layout, self.donning_deg, roll_rad) * self.contact_gain[:, None]
+
+    def synthesize(self, activation, dynamic_accel_sensor, roll_rad, roll_rate_rads):
+        """activation (n, sources); dynamic_accel_sensor (n, 3) m/s^2; roll_rad and roll_rate_rads (n,)
+        -> (n, channels) uV."""
         n = len(activation)
         fatigue, self.fatigue_state = signal.lfilter(*self.fatigue_filter, activation, axis=0, zi=self.fatigue_state)
         low_share, high_share = k.HIGH_BAND_SHARE
@@ -73,7 +82,7 @@ class EmgModel:
         units = np.sqrt(1 - high) * self.low_units.draw(n) + np.sqrt(high) * self.high_units.draw(n)
         gain = self.user.muscle_amplitude_uv * (1 + k.FATIGUE_AMPLITUDE_GAIN * fatigue)
         sources = units * activation * gain
-        emg = sources @ self.mixing.T
+        emg = np.einsum("ns,ncs->nc", sources, self.mixing(roll_rad))
 
         t = (self.sample_index + np.arange(n)) / SAMPLE_RATE_HZ
         self.sample_index += n

@@ -84,7 +84,7 @@ class _Engine:
         self.object_name, self.object_xy = object_name, ep.object_position_m[-1, :2]
         accel, gyro, wxyz, gravity_sensor, dynamic_sensor = self.imu.synthesize(ep.euler_rad, ep.acceleration_mps2)
         activation = self.muscles.activation(ep, gravity_sensor)
-        emg = self.emg.synthesize(activation, dynamic_sensor, gyro[:, 0])
+        emg = self.emg.synthesize(activation, dynamic_sensor, ep.euler_rad[:, 0], gyro[:, 0])
         arrays = dict(emg_uv=emg, accel_mps2=accel, gyro_rads=gyro, orientation_wxyz=wxyz, force_n=ep.force_n,
                       hand_position_m=ep.position_m, grip_aperture_m=ep.aperture_m,
                       object_position_m=ep.object_position_m, object_held=ep.held)

@@ -10,11 +10,11 @@ import collections
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from forceband_driver.ros_common import STREAM_QOS, DiagnosticsPublisher, run_node
+from forceband_driver.ros_common import (STREAM_QOS, DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
+                                         positive, run_node)
 from forceband_driver.schema import TOPIC_EMG, TOPIC_FINGER_FORCES_ESTIMATED, TOPIC_IMU
 from forceband_msgs.msg import EmgSamples, FingerForces
 
@@ -24,30 +24,25 @@ LATENCY_HISTORY = 1000
 
 
 class SetupError(RuntimeError):
-    """The node cannot start as configured; the message says what to change."""
+    """The checkpoint cannot be used; the message says what to change."""
 
 
 class Emg2ForceNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.declare_parameter("model_path", "", ParameterDescriptor(
-            description="calibrated EMG2Force checkpoint (forceband calibrate --out)", read_only=True))
-        self.declare_parameter("rate_hz", 50.0, ParameterDescriptor(
-            description=f"inferences per second on the latest window, (0, {MAX_RATE_HZ}]"))
-        self.declare_parameter("threads", 1, ParameterDescriptor(description="torch CPU threads", read_only=True))
-        self.declare_parameter("diagnostics_period_s", 1.0, ParameterDescriptor(
-            description="period of the /diagnostics status", read_only=True))
-        rate = self.get_parameter("rate_hz").value
-        reason = _rate_problem(rate)
-        if reason:
-            raise SetupError(reason)
-        threads = self.get_parameter("threads").value
-        if threads < 1:
-            raise SetupError(f"threads={threads}: use 1 or more")
-        model_path = self.get_parameter("model_path").value
-        if not model_path:
-            raise SetupError("model_path is empty: pass a checkpoint, e.g. "
-                             "--ros-args -p model_path:=user03.pt (made by `forceband calibrate`)")
+        p = declare_parameters(self, (
+            ParameterSpec("model_path", "", "calibrated EMG2Force checkpoint (forceband calibrate --out)",
+                          non_empty, "pass a checkpoint, e.g. --ros-args -p model_path:=user03.pt "
+                          "(made by `forceband calibrate`)"),
+            ParameterSpec("rate_hz", 50.0, "inferences per second on the latest window; changes apply at once",
+                          lambda v: 0.0 < v <= MAX_RATE_HZ,
+                          f"rate_hz must be in (0, {MAX_RATE_HZ:g}] Hz: at most one inference per EMG sample",
+                          on_change=self._set_rate),
+            ParameterSpec("threads", 1, "torch CPU threads", lambda v: v >= 1, "threads must be 1 or more"),
+            ParameterSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status", positive,
+                          "diagnostics_period_s must be > 0 s"),
+        ))
+        rate, threads, model_path = p["rate_hz"], p["threads"], p["model_path"]
 
         import torch
 
@@ -75,20 +70,13 @@ class Emg2ForceNode(Node):
         self.create_subscription(Imu, TOPIC_IMU, self._on_imu, STREAM_QOS)
         self._timer = self.create_timer(self._period, self._on_timer)
         self._diagnostics = DiagnosticsPublisher(self, hardware_id=f"emg2force:{model_path}")
-        self.create_timer(float(self.get_parameter("diagnostics_period_s").value), self._publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(float(p["diagnostics_period_s"]), self._publish_diagnostics)
         self.get_logger().info(f"EMG2Force {self.model.kind} from {model_path}: channels "
                                f"{','.join(self.model.channel_names)}, {rate:g} Hz")
 
-    def _on_set_parameters(self, parameters):
-        for parameter in parameters:
-            if parameter.name == "rate_hz":
-                reason = _rate_problem(parameter.value)
-                if reason:
-                    return SetParametersResult(successful=False, reason=reason)
-                self._period = 1.0 / parameter.value
-                self._timer.timer_period_ns = int(self._period * 1e9)
-        return SetParametersResult(successful=True)
+    def _set_rate(self, rate_hz):
+        self._period = 1.0 / rate_hz
+        self._timer.timer_period_ns = int(self._period * 1e9)
 
     def _on_imu(self, message: Imu):
         a, g, q = message.linear_acceleration, message.angular_velocity, message.orientation
@@ -166,12 +154,6 @@ class Emg2ForceNode(Node):
         else:
             statuses.append(("input", "ok", "EMG and IMU streaming", values))
         self._diagnostics.publish(statuses)
-
-
-def _rate_problem(rate) -> str:
-    if not isinstance(rate, (int, float)) or not 0.0 < rate <= MAX_RATE_HZ:
-        return f"rate_hz={rate!r} must be in (0, {MAX_RATE_HZ:g}] Hz: at most one inference per EMG sample"
-    return ""
 
 
 def main(args=None) -> int:

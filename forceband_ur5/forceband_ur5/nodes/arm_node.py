@@ -9,20 +9,20 @@ from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 
-from forceband_driver.ros_common import DiagnosticsPublisher
+from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterError, ParameterSpec, declare_parameters,
+                                         non_empty, positive, run_node)
 from forceband_driver.schema import TOPIC_EE_ACTION
 from forceband_msgs.msg import EndEffectorAction
 from forceband_ur5.arm.interface import ArmError, pose_from_action
 from forceband_ur5.arm.safety import SafeArm, SafetyLimits
 from forceband_ur5.arm.sim_arm import JOINT_NAMES, SimArm
-from forceband_ur5.nodes.params import ParameterError, declare_checked, positive, run_node
 from forceband_ur5.topics import TOPIC_JOINT_STATES, TOPIC_TCP_POSE
 
 NODE_NAME = "arm_node"
 
 
 def _triple(value) -> bool:
-    return len(value) == 3 and all(isinstance(v, (int, float)) for v in value)
+    return len(value) == 3
 
 
 class ArmNode(Node):
@@ -30,21 +30,29 @@ class ArmNode(Node):
         """arm: an Arm to drive instead of the one the backend parameter builds (tests, embedding)."""
         super().__init__(NODE_NAME, **kwargs)
         defaults = SafetyLimits()
-        p = declare_checked(self, {
-            "backend": ("sim", lambda v: v in ("rtde", "sim"), "backend must be 'rtde' or 'sim'"),
-            "robot_ip": ("192.168.1.102", lambda v: isinstance(v, str) and v != "", "robot_ip: the UR controller"),
-            "rate_hz": (125.0, lambda v: isinstance(v, (int, float)) and 10 <= v <= 500,
-                        "rate_hz must be within 10..500 Hz (UR5 CB3 runs at 125 Hz, e-Series at 500 Hz)"),
-            "lookahead_time_s": (0.1, lambda v: isinstance(v, (int, float)) and 0.03 <= v <= 0.2,
-                                 "lookahead_time_s must be within 0.03..0.2 s (ur_rtde servoL)"),
-            "servo_gain": (300.0, lambda v: isinstance(v, (int, float)) and 100 <= v <= 2000,
-                           "servo_gain must be within 100..2000 (ur_rtde servoL)"),
-            "workspace_min_m": (list(defaults.workspace_min_m), _triple, "workspace_min_m: [x, y, z] in metres"),
-            "workspace_max_m": (list(defaults.workspace_max_m), _triple, "workspace_max_m: [x, y, z] in metres"),
-            "max_speed_m_s": (defaults.max_speed_m_s, positive, "max_speed_m_s must be positive"),
-            "max_accel_m_s2": (defaults.max_accel_m_s2, positive, "max_accel_m_s2 must be positive"),
-            "watchdog_s": (defaults.watchdog_s, positive, "watchdog_s must be positive"),
-        })
+        p = declare_parameters(self, (
+            ParameterSpec("backend", "sim", "rtde (a real UR5 through ur_rtde) or sim (kinematic UR5)",
+                          lambda v: v in ("rtde", "sim"), "backend must be 'rtde' or 'sim'"),
+            ParameterSpec("robot_ip", "192.168.1.102", "rtde only: the UR controller's address", non_empty,
+                          "robot_ip must be the UR controller's address"),
+            ParameterSpec("rate_hz", 125.0, "servoL streaming rate", lambda v: 10 <= v <= 500,
+                          "rate_hz must be within 10..500 Hz (UR5 CB3 runs at 125 Hz, e-Series at 500 Hz)"),
+            ParameterSpec("lookahead_time_s", 0.1, "servoL lookahead", lambda v: 0.03 <= v <= 0.2,
+                          "lookahead_time_s must be within 0.03..0.2 s (ur_rtde servoL)"),
+            ParameterSpec("servo_gain", 300.0, "servoL gain", lambda v: 100 <= v <= 2000,
+                          "servo_gain must be within 100..2000 (ur_rtde servoL)"),
+            ParameterSpec("workspace_min_m", list(defaults.workspace_min_m),
+                          "workspace box corner in the base frame; targets are clipped into it", _triple,
+                          "workspace_min_m must be [x, y, z] in metres"),
+            ParameterSpec("workspace_max_m", list(defaults.workspace_max_m), "opposite workspace box corner",
+                          _triple, "workspace_max_m must be [x, y, z] in metres"),
+            ParameterSpec("max_speed_m_s", defaults.max_speed_m_s, "TCP speed limit of the streamed set-points",
+                          positive, "max_speed_m_s must be positive"),
+            ParameterSpec("max_accel_m_s2", defaults.max_accel_m_s2, "TCP acceleration limit", positive,
+                          "max_accel_m_s2 must be positive"),
+            ParameterSpec("watchdog_s", defaults.watchdog_s, "stop the arm when no target arrived for this long",
+                          positive, "watchdog_s must be positive"),
+        ))
         try:
             limits = SafetyLimits(tuple(p["workspace_min_m"]), tuple(p["workspace_max_m"]), float(p["max_speed_m_s"]),
                                   float(p["max_accel_m_s2"]), float(p["watchdog_s"]))
@@ -116,4 +124,4 @@ class ArmNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(ArmNode, NODE_NAME, args)
+    return run_node(ArmNode, "forceband_ur5", NODE_NAME, args)

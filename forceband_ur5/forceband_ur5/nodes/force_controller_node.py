@@ -7,10 +7,10 @@ from dataclasses import fields
 
 from rclpy.node import Node
 
+from forceband_driver.ros_common import ParameterError, ParameterSpec, declare_parameters, positive, run_node
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState, GripForce, GripperCommand, GripperState
 from forceband_ur5.controller import ControllerConfig, ControllerInput, ForceController
-from forceband_ur5.nodes.params import ParameterError, declare_checked, positive, run_node
 from forceband_ur5.topics import TOPIC_GRIP_FORCE, TOPIC_GRIPPER_COMMAND, TOPIC_GRIPPER_STATE
 
 NODE_NAME = "force_controller_node"
@@ -28,11 +28,12 @@ class ForceControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         defaults = ControllerConfig()
-        specs = {item.name: (getattr(defaults, item.name), positive, f"{item.name} must be positive")
-                 for item in fields(ControllerConfig)}
-        specs["rate_hz"] = (MIN_RATE_HZ, lambda v: isinstance(v, (int, float)) and v >= MIN_RATE_HZ,
-                            f"rate_hz must be at least {MIN_RATE_HZ} Hz")
-        p = declare_checked(self, specs)
+        specs = [ParameterSpec("rate_hz", MIN_RATE_HZ, "control loop rate", lambda v: v >= MIN_RATE_HZ,
+                               f"rate_hz must be at least {MIN_RATE_HZ} Hz")]
+        specs += [ParameterSpec(item.name, getattr(defaults, item.name), "force controller setting "
+                                "(ControllerConfig in forceband_ur5/controller.py)", positive,
+                                f"{item.name} must be positive") for item in fields(ControllerConfig)]
+        p = declare_parameters(self, specs)
         try:
             config = ControllerConfig.from_mapping({k: v for k, v in p.items() if k != "rate_hz"})
         except ValueError as error:
@@ -117,4 +118,4 @@ def main(args=None) -> int:
     import sys
 
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    return run_node(ForceControllerNode, NODE_NAME, args)
+    return run_node(ForceControllerNode, "forceband_ur5", NODE_NAME, args)

@@ -6,10 +6,10 @@ import time
 
 from rclpy.node import Node
 
-from forceband_driver.ros_common import DiagnosticsPublisher
+from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
+                                         non_negative, positive, run_node)
 from forceband_msgs.msg import GripperCommand as GripperCommandMsg
 from forceband_msgs.msg import GripperState
-from forceband_ur5.nodes.params import declare_checked, positive, run_node
 from forceband_ur5.robotiq.gripper import RobotiqGripper
 from forceband_ur5.robotiq.registers import REGISTER_MAX, PositionCalibration
 from forceband_ur5.robotiq.urcap import GripperLinkError, UrcapClient
@@ -20,26 +20,35 @@ NODE_NAME = "gripper_node"
 
 
 def _count(value) -> bool:
-    return isinstance(value, int) and 0 <= value <= REGISTER_MAX
+    return 0 <= value <= REGISTER_MAX
 
 
 class GripperNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        p = declare_checked(self, {
-            "transport": ("urcap", lambda v: v in ("urcap", "modbus"), "transport must be 'urcap' or 'modbus'"),
-            "host": ("127.0.0.1", lambda v: isinstance(v, str) and v != "", "host: the UR controller's address"),
-            "port": (63352, lambda v: isinstance(v, int) and 0 < v < 65536, "port must be 1..65535"),
-            "serial_port": ("/dev/ttyUSB0", lambda v: isinstance(v, str), "serial_port: the RS-485 adapter"),
-            "modbus_slave_id": (9, lambda v: isinstance(v, int) and 1 <= v <= 247, "Modbus slave id 1..247"),
-            "poll_rate_hz": (50.0, positive, "poll_rate_hz must be positive"),
-            "timeout_s": (0.5, positive, "timeout_s must be positive"),
-            "reconnect_period_s": (1.0, positive, "reconnect_period_s must be positive"),
-            "open_count": (0, _count, "open_count must be a position count 0..255"),
-            "open_mm": (85.0, positive, "open_mm must be positive"),
-            "closed_count": (255, _count, "closed_count must be a position count 0..255"),
-            "closed_mm": (0.0, lambda v: isinstance(v, (int, float)) and v >= 0, "closed_mm must be >= 0"),
-        })
+        p = declare_parameters(self, (
+            ParameterSpec("transport", "urcap", "urcap (URCap socket on the UR controller) or modbus (RS-485 adapter)",
+                          lambda v: v in ("urcap", "modbus"), "transport must be 'urcap' or 'modbus'"),
+            ParameterSpec("host", "127.0.0.1", "urcap: the UR controller's address", non_empty,
+                          "host must be the UR controller's address"),
+            ParameterSpec("port", 63352, "urcap: the Robotiq URCap server port", lambda v: 0 < v < 65536,
+                          "port must be 1..65535"),
+            ParameterSpec("serial_port", "/dev/ttyUSB0", "modbus: the RS-485 adapter"),
+            ParameterSpec("modbus_slave_id", 9, "modbus: the gripper's slave id", lambda v: 1 <= v <= 247,
+                          "modbus_slave_id must be 1..247 (Robotiq default 9)"),
+            ParameterSpec("poll_rate_hz", 50.0, "GripperState rate", positive, "poll_rate_hz must be positive"),
+            ParameterSpec("timeout_s", 0.5, "reply timeout of the link", positive, "timeout_s must be positive"),
+            ParameterSpec("reconnect_period_s", 1.0, "retry period of a lost link", positive,
+                          "reconnect_period_s must be positive"),
+            ParameterSpec("open_count", 0, "calibration: position count at the open end", _count,
+                          f"open_count must be a position count 0..{REGISTER_MAX}"),
+            ParameterSpec("open_mm", 85.0, "calibration: measured aperture at open_count", positive,
+                          "open_mm must be positive"),
+            ParameterSpec("closed_count", 255, "calibration: position count at the closed end", _count,
+                          f"closed_count must be a position count 0..{REGISTER_MAX}"),
+            ParameterSpec("closed_mm", 0.0, "calibration: measured aperture at closed_count", non_negative,
+                          "closed_mm must be >= 0"),
+        ))
         self._params = p
         self._calibration = PositionCalibration(p["open_count"], float(p["open_mm"]), p["closed_count"],
                                                 float(p["closed_mm"]))
@@ -116,4 +125,4 @@ class GripperNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(GripperNode, NODE_NAME, args)
+    return run_node(GripperNode, "forceband_ur5", NODE_NAME, args)

@@ -4,9 +4,9 @@ reports policy_paused, plan time stands still and the last action is repeated.""
 import numpy as np
 from rclpy.node import Node
 
+from forceband_driver.ros_common import ParameterSpec, declare_parameters, positive, run_node
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState
-from forceband_ur5.nodes.params import declare_checked, positive, run_node
 from forceband_ur5.plans import PLAN_KINDS, ScriptedPlan
 from forceband_ur5.world.objects import OBJECTS
 
@@ -16,12 +16,14 @@ NODE_NAME = "plan_player_node"
 class PlanPlayerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        p = declare_checked(self, {
-            "object": ("mustard", lambda v: v in OBJECTS, f"object must be one of {list(OBJECTS)}"),
-            "plan": ("force", lambda v: v in PLAN_KINDS, f"plan must be one of {PLAN_KINDS}"),
-            "rate_hz": (100.0, positive, "rate_hz must be positive"),
-            "seed": (0, lambda v: isinstance(v, int), "seed must be an integer"),
-        })
+        p = declare_parameters(self, (
+            ParameterSpec("object", "mustard", "Table-2 object the scripted plan is made for",
+                          lambda v: v in OBJECTS, f"object must be one of {list(OBJECTS)}"),
+            ParameterSpec("plan", "force", "binary, continuous or force (plans.py)", lambda v: v in PLAN_KINDS,
+                          f"plan must be one of {PLAN_KINDS}"),
+            ParameterSpec("rate_hz", 100.0, "EndEffectorAction rate", positive, "rate_hz must be positive"),
+            ParameterSpec("seed", 0, "plan randomisation seed"),
+        ))
         self.plan = ScriptedPlan(p["plan"], OBJECTS[p["object"]], np.random.default_rng(p["seed"]))
         self._dt = 1.0 / p["rate_hz"]
         self.tau = 0.0
@@ -49,4 +51,4 @@ class PlanPlayerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(PlanPlayerNode, NODE_NAME, args)
+    return run_node(PlanPlayerNode, "forceband_ur5", NODE_NAME, args)

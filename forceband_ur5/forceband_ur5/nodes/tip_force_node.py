@@ -6,9 +6,9 @@ import time
 
 from rclpy.node import Node
 
-from forceband_driver.ros_common import DiagnosticsPublisher
+from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterError, ParameterSpec, declare_parameters,
+                                         positive, run_node)
 from forceband_msgs.msg import GripForce, GripperState
-from forceband_ur5.nodes.params import ParameterError, declare_checked, positive, run_node
 from forceband_ur5.tipforce.sources import (PaxiniSource, SensorError, SerialLineSource, SimSource,
                                             grip_force)
 from forceband_ur5.topics import TOPIC_GRIP_FORCE, TOPIC_GRIPPER_STATE
@@ -22,21 +22,27 @@ class TipForceNode(Node):
     def __init__(self, source=None, **kwargs):
         """source: a force source to read instead of the one the backend parameter builds (robot-sim)."""
         super().__init__(NODE_NAME, **kwargs)
-        p = declare_checked(self, {
-            "backend": ("sim", lambda v: v in ("paxini", "serial", "sim"), "backend must be paxini, serial or sim"),
-            "ports": (["/dev/ttyUSB1", "/dev/ttyUSB2", "/dev/ttyUSB3", "/dev/ttyUSB4"],
-                      lambda v: len(v) > 0 and all(isinstance(x, str) for x in v), "ports: one serial port per "
-                      "Paxini board (paxini) or one port (serial)"),
-            "sensor_jaws": ([0, 0, 1, 1], lambda v: len(v) > 0 and set(v) <= {0, 1},
-                            "sensor_jaws: 0 or 1 per sensor, the jaw it sits on"),
-            "counts_per_newton": (10.0, positive, "counts_per_newton (Paxini Fz counts per N) must be positive"),
-            "baudrate": (921600, lambda v: isinstance(v, int) and v > 0, "baudrate must be a positive integer"),
-            "rate_hz": (250.0, lambda v: isinstance(v, (int, float)) and v >= MIN_RATE_HZ,
-                        f"rate_hz must be at least {MIN_RATE_HZ} Hz (the force loop needs fresh data)"),
-            "zero_on_start": (True, lambda v: isinstance(v, bool), "zero_on_start must be true or false"),
-            "sim_object": ("mustard", lambda v: v in OBJECTS, f"sim_object must be one of {list(OBJECTS)}"),
-            "reconnect_period_s": (1.0, positive, "reconnect_period_s must be positive"),
-        })
+        p = declare_parameters(self, (
+            ParameterSpec("backend", "sim",
+                          "paxini (Serial Converter Boards), serial (generic line protocol) or sim",
+                          lambda v: v in ("paxini", "serial", "sim"), "backend must be paxini, serial or sim"),
+            ParameterSpec("ports", ["/dev/ttyUSB1", "/dev/ttyUSB2", "/dev/ttyUSB3", "/dev/ttyUSB4"],
+                          "one serial port per Paxini board (paxini) or one port (serial)", lambda v: len(v) > 0,
+                          "ports: one serial port per Paxini board (paxini) or one port (serial)"),
+            ParameterSpec("sensor_jaws", [0, 0, 1, 1], "jaw of each sensor (0 or 1)",
+                          lambda v: len(v) > 0 and set(v) <= {0, 1},
+                          "sensor_jaws: 0 or 1 per sensor, the jaw it sits on"),
+            ParameterSpec("counts_per_newton", 10.0, "Paxini Fz counts per newton (vendor calibration sheet)",
+                          positive, "counts_per_newton (Paxini Fz counts per N) must be positive"),
+            ParameterSpec("baudrate", 921600, "serial baud rate", positive, "baudrate must be a positive integer"),
+            ParameterSpec("rate_hz", 250.0, "sensor read and GripForce rate", lambda v: v >= MIN_RATE_HZ,
+                          f"rate_hz must be at least {MIN_RATE_HZ} Hz (the force loop needs fresh data)"),
+            ParameterSpec("zero_on_start", True, "paxini: zero the sensors at start (fingers must be unloaded)"),
+            ParameterSpec("sim_object", "mustard", "sim: the Table-2 object between the jaws", lambda v: v in OBJECTS,
+                          f"sim_object must be one of {list(OBJECTS)}"),
+            ParameterSpec("reconnect_period_s", 1.0, "retry period after a sensor error", positive,
+                          "reconnect_period_s must be positive"),
+        ))
         self._params = p
         if p["backend"] == "paxini" and len(p["ports"]) != len(p["sensor_jaws"]):
             raise ParameterError(f"{len(p['ports'])} ports but {len(p['sensor_jaws'])} sensor_jaws entries: give "
@@ -101,4 +107,4 @@ class TipForceNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(TipForceNode, NODE_NAME, args)
+    return run_node(TipForceNode, "forceband_ur5", NODE_NAME, args)
