@@ -230,7 +230,8 @@ def register(subparsers):
     label.add_argument("in_bag", help="recorded demonstration bag (never modified)")
     label.add_argument("out_bag", help="new bag to write (must not exist)")
     label.add_argument("--model", required=True, help="the user's calibrated checkpoint")
-    label.add_argument("--hop", type=positive_int, help="samples between windows (default: half a window)")
+    label.add_argument("--hop", type=positive_int,
+                       help="samples between windows (default: 4/5 of a window, i.e. 1 s of cross-fade)")
     label.add_argument("--threads", type=positive_int, default=2)
     label.add_argument("--quiet", action="store_true", help="no progress bar")
     label.set_defaults(func=_label)

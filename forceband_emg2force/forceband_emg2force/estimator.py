@@ -70,7 +70,10 @@ class OverlapBlender:
             self._next_window += self.hop
         if len(self._pending) >= self.batch_windows:
             self._run_pending()
-            return self._emit(self._in_flight[0][0] if self._in_flight else self._next_window)
+            # Final are the samples no later window reaches: neither the next scheduled one nor the
+            # window finish() aligns with the end of the stream, which starts at least at _total - window.
+            next_start = self._in_flight[0][0] if self._in_flight else self._next_window
+            return self._emit(min(next_start, self._total - self.window))
         return []
 
     def finish(self) -> list:

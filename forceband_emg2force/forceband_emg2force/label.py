@@ -46,6 +46,9 @@ LABEL_CUSTOM_DATA_KEY = "forceband.emg2force_labels"
 LABELS_FILE_STEM = "emg2force_labels"
 CHUNK_SAMPLES = 250
 """EMG is preprocessed in runs of at least about one second: one numpy pass instead of one per block."""
+DEFAULT_HOP_FRACTION = 0.8
+"""Windows 4 s apart (1 s of cross-fade) by default: measured (pre-trained model, two held-out simulated
+users) 0.4 % more MAE than the 2.5-s hop of evaluation for 37 % less model time (no overlap: 1.8 % more)."""
 BATCH_WINDOWS = 16
 """Model windows per forward pass (on a CPU the cost per window hardly depends on the batch size)."""
 IMU_WAIT_S = 2.5
@@ -560,7 +563,7 @@ def label_bag(in_bag, out_bag, model: ForceModel, hop: int = None, progress: boo
     copier = _FileCopier([(path, staging / path.name) for path in files])
     try:
         copier.start()
-        labeler = StreamLabeler(model, hop)
+        labeler = StreamLabeler(model, hop or int(DEFAULT_HOP_FRACTION * model.window))
         writer = _labels_writer(staging, info, files)
         try:
             with tqdm(total=topics[TOPIC_EMG], disable=not progress, desc="label", unit="block", unit_scale=True,

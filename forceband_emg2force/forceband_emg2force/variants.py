@@ -2,12 +2,14 @@
 from dataclasses import dataclass
 
 CHANNEL_SUBSETS = {
-    4: ("EPL", "ED", "FDS", "FCR"),
+    4: ("EPB", "ED", "FDP", "FDS"),
     2: ("ED", "FDS"),
     1: ("ED",),
 }
-"""Masks of the anatomical layout in the spirit of the paper's baselines: one dorsal channel (extensor
-digitorum), an opposing extensor/flexor pair, and four channels around the wrist."""
+"""Masks of the anatomical layout after the paper's baselines (section 5.1): a single dorsal channel
+(extensor digitorum), two channels over opposing extensor and flexor regions, and four channels spread
+around the forearm (the sites nearest the dorsal, radial, volar and ulnar quarters: ED 0, EPB 60, FDS 185
+and FDP 215 degrees in forceband_driver.subject.constants.MUSCLE_ANGLE_DEG)."""
 
 
 @dataclass

@@ -37,10 +37,14 @@ def test_every_sample_gets_a_force(model, prepared, length):
     assert np.all(np.isfinite(forces)) and np.all(forces >= 0)
 
 
-def test_streamed_blending_equals_one_pass(model, prepared):
+@pytest.mark.parametrize("hop, batch_windows", [(500, 2), (833, 1), (1250, 3)])
+def test_streamed_blending_equals_one_pass(model, prepared, hop, batch_windows):
+    """Any hop, batch size and block split: the last window, aligned with the end of the stream, may
+    reach back before samples already finalised, so those must not have been emitted yet."""
     x = prepared.x[:, :3700]
-    one_pass = predict_recording(model, x, hop=500)
-    blender = OverlapBlender(model, hop=500, batch_windows=2)
+    one_pass = predict_recording(model, x, hop=hop)
+    assert one_pass.shape == (5, 3700)
+    blender = OverlapBlender(model, hop=hop, batch_windows=batch_windows)
     rng = np.random.default_rng(0)
     edges = np.unique(np.r_[0, rng.integers(1, 3700, 25), 3700])
     parts = []

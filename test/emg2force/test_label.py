@@ -15,7 +15,7 @@ from forceband_driver.schema import TOPIC_EMG, TOPIC_FINGER_FORCES_ESTIMATED
 from forceband_emg2force import checkpoint, label
 from forceband_emg2force.data import load_recordings, prepare
 from forceband_emg2force.estimator import predict_recording
-from forceband_emg2force.label import LABEL_CUSTOM_DATA_KEY, LabelError, label_bag
+from forceband_emg2force.label import DEFAULT_HOP_FRACTION, LABEL_CUSTOM_DATA_KEY, LabelError, label_bag
 
 
 def _digest(directory: pathlib.Path) -> dict:
@@ -55,7 +55,8 @@ def test_label_writes_a_force_for_every_emg_sample_and_leaves_the_input_alone(se
 
     labeled = np.concatenate([f[3] for f in forces]).T
     recording = load_recordings(session_bag)[0]
-    offline = predict_recording(model, prepare([recording], model.preprocessor)[0].x)
+    offline = predict_recording(model, prepare([recording], model.preprocessor)[0].x,
+                                hop=int(DEFAULT_HOP_FRACTION * model.window))
     np.testing.assert_allclose(labeled, offline, atol=1e-4)
 
 

@@ -133,18 +133,24 @@ def test_posture_drives_muscles_without_any_fingertip_force(stream):
 
 
 def test_sustained_contraction_fatigues_the_muscle():
-    """Minutes of steady activation: amplitude rises and the spectrum compresses (classic fatigue signs)."""
+    """Minutes of steady activation: amplitude rises and the spectrum compresses (classic fatigue signs).
+    The same band at a light activation is the reference, so only the activation-dependent part counts."""
     from forceband_driver.subject import UserProfile
     from forceband_driver.subject.constants import MUSCLES
     from forceband_driver.subject.emg import EmgModel
 
-    model = EmgModel(UserProfile.from_seed(0), "anatomical", 0.0, np.random.default_rng(1), np.random.default_rng(2))
     n = int(180 * FS)
-    activation = np.full((n, len(MUSCLES)), 0.3)
-    emg = model.synthesize(activation, np.zeros((n, 3)), np.zeros(n), np.zeros(n))
-    x = _band(emg)[:, CH["FDS"]]
-    early, late = x[: int(10 * FS)], x[-int(10 * FS):]
-    assert late.std() > 1.2 * early.std()
+
+    def fds_channel(level):
+        model = EmgModel(UserProfile.from_seed(0), "anatomical", 0.0, np.random.default_rng(1),
+                         np.random.default_rng(2))
+        activation = np.full((n, len(MUSCLES)), level)
+        x = _band(model.synthesize(activation, np.zeros((n, 3)), np.zeros(n), np.zeros(n)))[:, CH["FDS"]]
+        return x[: int(10 * FS)], x[-int(10 * FS):]
+
+    early, late = fds_channel(0.3)
+    light_early, light_late = fds_channel(0.03)
+    assert late.std() / early.std() > 1.2 * light_late.std() / light_early.std()
 
     def mean_frequency(segment):
         freqs, psd = signal.welch(segment, fs=FS, nperseg=256)
