@@ -9,7 +9,8 @@ Variants: full model, no IMU, no spectrogram branch, EMG channel masks (4, 2, 1 
 spaced 8-channel layout (its own recordings, same users and protocol) and the classical RMS + ridge
 baseline. For the full model it also reports the pre-trained model applied cold (no calibration) and a
 model trained from scratch on the held-out user's calibration data, for the calibration gap.
-Pre-trained checkpoints are kept under OUT/models and resumed, so an interrupted ablation continues.
+Pre-trained checkpoints are kept under OUT/models and resumed, so an interrupted ablation continues
+(the ridge baseline is refitted each time: a closed-form fit takes seconds).
 """
 import json
 import pathlib
