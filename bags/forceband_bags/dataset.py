@@ -93,7 +93,7 @@ def _read_topics(bag_dir: pathlib.Path, topics, recover: bool):
         return result, {}
     try:
         files = storage_files(bag_dir)
-        if len(files) == 1 and files[0].suffix == ".mcap":
+        if len(files) == 1 and files[0].suffix == ".mcap" and not is_compressed(bag_information(bag_dir)):
             indexed = mcap_index.read_topics(files[0], topics)
             if indexed is not None:
                 return indexed, custom_data(bag_dir)
@@ -109,11 +109,21 @@ def _read_topics(bag_dir: pathlib.Path, topics, recover: bool):
                            f"`forceband bag repair {bag_dir}`") from error
 
 
+def bag_information(bag_dir) -> dict:
+    """The rosbag2_bagfile_information of a bag's metadata.yaml."""
+    with (pathlib.Path(bag_dir) / "metadata.yaml").open() as stream:
+        return (yaml.safe_load(stream) or {}).get("rosbag2_bagfile_information", {})
+
+
 def custom_data(bag_dir) -> dict:
     """rosbag2 metadata.yaml custom_data (string -> string), {} when absent."""
-    with (pathlib.Path(bag_dir) / "metadata.yaml").open() as stream:
-        information = (yaml.safe_load(stream) or {}).get("rosbag2_bagfile_information", {})
-    return dict(information.get("custom_data") or {})
+    return dict(bag_information(bag_dir).get("custom_data") or {})
+
+
+def is_compressed(information: dict) -> bool:
+    """rosbag2 compression (per message or per file) in a bag_information(): only rosbags' Reader
+    decompresses it, the MCAP index fast paths read plain CDR."""
+    return (information.get("compression_mode") or "").lower() not in ("", "none")
 
 
 def _metadata(custom: dict, session_messages: list) -> dict:

@@ -59,10 +59,11 @@ def storage_files(bag_dir: pathlib.Path):
 
 
 def damage_reason(bag_dir) -> str:
-    """Why this bag needs repair, or "" when it is complete."""
+    """Why this bag needs repair, or "" when it is complete (a file-compressed bag's *.mcap.zstd or
+    *.db3.zstd files are whole: rosbag2 compresses a file once it is closed)."""
     bag_dir = pathlib.Path(bag_dir)
     files = storage_files(bag_dir)
-    if not files:
+    if not files and not list(bag_dir.glob("*.zstd")):
         return f"{bag_dir} holds no .mcap or .db3 file"
     if not (bag_dir / "metadata.yaml").is_file():
         return f"{bag_dir} has no metadata.yaml (the recorder did not close it)"

@@ -364,8 +364,9 @@ def _rosbags_batches(in_bag: pathlib.Path):
 def _batches(in_bag: pathlib.Path, info: dict, files: list):
     """(IMU stamps, IMU values, [EmgBlocks]) in log order: the MCAP index when the files have one and
     no rosbag2 compression, else rosbags."""
-    compressed = (info.get("compression_mode") or "").lower() not in ("", "none")
-    indexed = None if compressed else _indexed_batches(files)
+    from forceband_bags.dataset import is_compressed
+
+    indexed = None if is_compressed(info) else _indexed_batches(files)
     return indexed if indexed is not None else _rosbags_batches(in_bag)
 
 
@@ -507,13 +508,13 @@ class _RosbagsLabels:
 def _labels_writer(staging: pathlib.Path, info: dict, files: list):
     """Where the labels go: appended to the copy of a single indexed MCAP file, else a new storage
     file in the input's format, version and compression, named unlike every input file."""
+    from forceband_bags.dataset import is_compressed
     from forceband_bags.mcap_append import AppendError
 
     storage = info.get("storage_identifier")
     if storage not in ("mcap", "sqlite3"):
         raise LabelError(f"storage {storage!r} is not supported: convert the bag to mcap or sqlite3 first")
-    uncompressed = (info.get("compression_mode") or "").lower() in ("", "none")
-    if storage == "mcap" and uncompressed and len(files) == 1 and files[0].suffix == ".mcap":
+    if storage == "mcap" and not is_compressed(info) and len(files) == 1 and files[0].suffix == ".mcap":
         try:
             return _AppendedLabels(files[0], staging, info.get("version", 9))
         except AppendError:

@@ -225,3 +225,31 @@ def test_recovery_at_any_truncation_point(tmp_path, bags, keep):
         return
     emg, _, _ = bags.known_signals(2000)
     np.testing.assert_array_equal(session.emg, emg.T[:, :session.num_samples])
+
+
+@pytest.mark.parametrize("mode", ["MESSAGE", "FILE"])
+def test_a_zstd_compressed_bag_reads_like_the_original(tmp_path, bags, mode):
+    """rosbag2 compression (`ros2 bag record --compression-mode message|file`): per-message payloads or a
+    whole .mcap.zstd file. The index fast path must not read compressed payloads as CDR, and a compressed
+    file is not a damaged bag."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    from forceband_bags.dataset import custom_data
+
+    bags.write_bag(tmp_path / "bag", n=1500)
+    writer = Writer(tmp_path / "zstd", version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(getattr(CompressionMode, mode), CompressionFormat.ZSTD)
+    with Reader(tmp_path / "bag") as reader, writer:
+        copies = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest)
+                  for c in reader.connections}
+        for connection, log_time, raw in reader.messages():
+            writer.write(copies[connection.id], log_time, raw)
+        for key, value in custom_data(tmp_path / "bag").items():
+            writer.set_custom_data(key, value)
+    original, compressed = read_session(tmp_path / "bag"), read_session(tmp_path / "zstd")
+    np.testing.assert_array_equal(compressed.emg, original.emg)
+    np.testing.assert_array_equal(compressed.imu, original.imu)
+    np.testing.assert_array_equal(compressed.force, original.force)
+    assert compressed.metadata == original.metadata
+    assert find_sessions(tmp_path) == [tmp_path / "bag", tmp_path / "zstd"]
