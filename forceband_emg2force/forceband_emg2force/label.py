@@ -556,6 +556,8 @@ def label_bag(in_bag, out_bag, model: ForceModel, hop: int = None, progress: boo
     info = original["rosbag2_bagfile_information"]
     files = [in_bag / pathlib.PurePath(name).name for name in info["relative_file_paths"]]
 
+    for killed in out_bag.parent.glob(f"{PARTIAL_PREFIX}{out_bag.name}{PARTIAL_SUFFIX}*"):
+        shutil.rmtree(killed, ignore_errors=True)  # what a killed run of this same request left behind
     staging = pathlib.Path(tempfile.mkdtemp(prefix=f"{PARTIAL_PREFIX}{out_bag.name}{PARTIAL_SUFFIX}",
                                             dir=out_bag.parent))
     umask = os.umask(0o022)

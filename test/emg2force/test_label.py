@@ -244,12 +244,17 @@ label.label_bag(sys.argv[2], sys.argv[3], model, progress=False)
 
 def test_a_killed_labeling_leaves_no_output_bag(session_bag, tiny_checkpoint, tmp_path):
     """SIGKILL while the model runs (copy and labels half done): OUT_BAG never appears, the input is
-    untouched; only a hidden .<name>.labeling-* directory is left to delete."""
+    untouched; only a hidden .<name>.labeling-* directory is left, and the next run of the same
+    request clears it away and finishes."""
     before = _digest(session_bag)
     out = tmp_path / "labeled"
     result = subprocess.run([sys.executable, "-c", KILLED_MIDWAY, str(tiny_checkpoint), str(session_bag), str(out)],
                             capture_output=True, timeout=120)
     assert result.returncode == -9, result.stderr.decode()[-2000:]
     assert not out.exists()
-    assert all(p.name.startswith(".labeled.labeling-") for p in tmp_path.iterdir())
+    left = list(tmp_path.iterdir())
+    assert left and all(p.name.startswith(".labeled.labeling-") for p in left)
     assert _digest(session_bag) == before
+
+    label_bag(session_bag, out, checkpoint.load(tiny_checkpoint), progress=False)
+    assert [p.name for p in tmp_path.iterdir()] == ["labeled"]
