@@ -21,34 +21,17 @@ MESSAGE_RECORD_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 
 
 def read_topics(path: pathlib.Path, topics):
-    """{topic: (msgtype, [CDR bytes in file order])} for the wanted topics, or None when the file has no
-    usable index."""
-    reader = McapReader(path)
-    try:
-        reader.open()
-    except ReaderError:
+    """{topic: (msgtype, [CDR bytes in log-time order])} for the wanted topics, or None when the file has
+    no usable index (see indexed_chunks)."""
+    opened = _open_indexed(path, topics)
+    if opened is None:
         return None
-    try:
-        if not reader.chunks or reader.bio is None:
-            return None
-        wanted = {cid: channel for cid, channel in reader.channels.items() if channel.topic in topics}
-        result = {channel.topic: (channel.schema, []) for channel in wanted.values()}
-        stream = reader.bio
-        for chunk in sorted(reader.chunks, key=lambda c: c.chunk_start_offset):
-            if not chunk.message_index_offsets:
-                return None                         # a writer that leaves out message indexes
-            channels = [cid for cid in chunk.message_index_offsets if cid in wanted]
-            if not channels:
-                continue
-            records = _chunk_records(stream, chunk)
-            for cid in channels:
-                offsets = _message_offsets(stream, chunk.message_index_offsets[cid])
-                if offsets is None:
-                    return None
-                result[wanted[cid].topic][1].extend(_payloads(records, offsets))
-        return result
-    finally:
-        reader.close()
+    reader, chunks, wanted = opened
+    result = {topic: (reader.channels[cid].schema, []) for cid, topic in wanted.items()}
+    for found in _chunk_generator(reader, chunks, wanted):
+        for topic, messages in found.items():
+            result[topic][1].extend(messages.messages())
+    return result
 
 
 def _chunk_records(stream, chunk) -> bytes:
@@ -71,12 +54,6 @@ def _message_entries(stream, index_offset: int):
     return np.frombuffer(stream.read(entries_length), dtype="<u8").reshape(-1, 2)
 
 
-def _message_offsets(stream, index_offset: int):
-    """Offsets (into the chunk's records) of one channel's messages, from its MessageIndex record."""
-    entries = _message_entries(stream, index_offset)
-    return None if entries is None else entries[:, 1].astype(np.int64)
-
-
 def _payload_spans(view: np.ndarray, offsets: np.ndarray):
     """(starts, stops) of the CDR payloads of the Message records at `offsets` in the chunk's records."""
     if (offsets + MESSAGE_RECORD_HEADER > view.size).any():
@@ -87,11 +64,6 @@ def _payload_spans(view: np.ndarray, offsets: np.ndarray):
     if (view[offsets] != 0x05).any() or (stops > view.size).any():
         raise ReaderError("MCAP message index points outside the chunk's message records")
     return starts, stops
-
-
-def _payloads(records: bytes, offsets: np.ndarray) -> list:
-    starts, stops = _payload_spans(np.frombuffer(records, dtype=np.uint8), offsets)
-    return [records[a:b] for a, b in zip(starts.tolist(), stops.tolist())]
 
 
 @dataclass
@@ -124,6 +96,13 @@ def indexed_chunks(path: pathlib.Path, topics):
     None when the file has no usable index or the chunks interleave in time on one of those topics
     (then a merge by time is needed: use rosbags' iteration). Each yielded chunk's memory is released
     with the next."""
+    opened = _open_indexed(path, topics)
+    return None if opened is None else _chunk_generator(*opened)
+
+
+def _open_indexed(path: pathlib.Path, topics):
+    """(open reader, the chunks holding wanted topics in time order, {channel id: topic}), or None (the
+    reader closed) when the file has no usable index or its chunks interleave on a wanted topic."""
     reader = McapReader(path)
     try:
         reader.open()
@@ -139,7 +118,7 @@ def indexed_chunks(path: pathlib.Path, topics):
     except BaseException:
         reader.close()
         raise
-    return _chunk_generator(reader, chunks, wanted)
+    return reader, chunks, wanted
 
 
 def _in_order_per_channel(stream, chunks, wanted) -> bool:
