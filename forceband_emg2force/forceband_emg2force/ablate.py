@@ -9,8 +9,15 @@ Variants: full model, no IMU, no spectrogram branch, EMG channel masks (4, 2, 1 
 spaced 8-channel layout (its own recordings, same users and protocol) and the classical RMS + ridge
 baseline. For the full model it also reports the pre-trained model applied cold (no calibration) and a
 model trained from scratch on the held-out user's calibration data, for the calibration gap.
-Pre-trained checkpoints are kept under OUT/models and resumed, so an interrupted ablation continues
-(the ridge baseline is refitted each time: a closed-form fit takes seconds).
+
+Which two users are held out moves the numbers by more than most branch differences, so `splits` > 1
+repeats the whole protocol on disjoint groups of held-out users (consecutive slices of one seeded
+shuffle, like cross-validation folds), each in OUT/split-K, and reports the mean and spread per row;
+the quality checks then apply to the means.
+Pre-trained checkpoints are kept under the split's models/ and resumed, so an interrupted ablation
+continues (the ridge baseline is refitted each time: a closed-form fit takes seconds), and a finished
+split (its ablation.json) is reused, so splits can run in separate processes (`split`) and be
+aggregated by a last run.
 """
 import json
 import pathlib
@@ -36,20 +43,27 @@ class AblationConfig:
     threads: int = 2
     variants: tuple = VARIANT_KEYS
     """Which rows to run (keys of variants()); a subset is a quick look, the quality checks need them all."""
+    splits: int = 1
+    """Disjoint groups of held-out users to repeat the protocol on; rows report the mean over them."""
+    only_split: int = None
+    """Run just this split (0-based) of `splits` and report it alone, to spread splits over processes."""
 
     def __post_init__(self):
         unknown = sorted(set(self.variants) - set(VARIANT_KEYS))
         if unknown or not self.variants:
             raise ValueError(f"unknown or no ablation variants {unknown}; choose from {', '.join(VARIANT_KEYS)}")
+        if self.splits < 1 or (self.only_split is not None and not 0 <= self.only_split < self.splits):
+            raise ValueError(f"split {self.only_split} of {self.splits}: need splits >= 1 and 0 <= split < splits")
 
 
-def split_users(recordings, held_out: int, seed: int):
+
+def split_users(recordings, held_out: int, seed: int, split: int = 0, splits: int = 1):
     users = sorted({r.user_id for r in recordings})
-    if len(users) < held_out + 1:
-        raise DatasetError(f"the ablation needs at least {held_out + 1} users ({held_out} held out), "
-                           f"found {len(users)}: {users}")
+    if len(users) < held_out * splits + 1:
+        raise DatasetError(f"the ablation needs at least {held_out * splits + 1} users ({splits} disjoint "
+                           f"split(s) of {held_out} held out), found {len(users)}: {users}")
     order = np.random.default_rng(seed).permutation(len(users))
-    test_users = sorted(users[i] for i in order[:held_out])
+    test_users = sorted(users[i] for i in order[split * held_out:(split + 1) * held_out])
     return [u for u in users if u not in test_users], test_users
 
 
@@ -80,15 +94,37 @@ def _held_out_evaluation(model: ForceModel, layout_recordings, test_users, calib
 def run_ablation(recordings, out_dir, config: AblationConfig = AblationConfig(), model_config: ModelConfig = None,
                  train_config: TrainConfig = None, log=print) -> dict:
     out_dir = pathlib.Path(out_dir)
-    (out_dir / "models").mkdir(parents=True, exist_ok=True)
     model_config = model_config or ModelConfig()
+    if config.splits == 1:
+        return _run_split(recordings, out_dir, 0, config, model_config, train_config, log)
+    chosen = range(config.splits) if config.only_split is None else [config.only_split]
+    results = [_run_split(recordings, out_dir / f"split-{k}", k, config, model_config, train_config, log)
+               for k in chosen]
+    if config.only_split is not None:
+        return results[0]
+    result = {"config": asdict(config), "model": asdict(model_config),
+              "test_users": [u for r in results for u in r["test_users"]],
+              "splits": [{"test_users": r["test_users"], "rows": r["rows"], "checks": r["checks"]} for r in results]}
+    result["rows"] = _mean_rows([r["rows"] for r in results])
+    result["checks"] = quality_checks(result["rows"])
+    _write_result(result, out_dir)
+    return result
+
+
+def _run_split(recordings, out_dir, split, config, model_config, train_config, log) -> dict:
     train_config = replace(train_config or TrainConfig(), steps=config.steps, seed=config.seed, threads=config.threads)
+    protocol = _protocol(config, model_config, train_config)
+    finished = _finished_split(out_dir / "ablation.json", protocol, config, split)
+    if finished:
+        log(f"split {split}: reusing the finished {out_dir / 'ablation.json'}")
+        return finished
+    (out_dir / "models").mkdir(parents=True, exist_ok=True)
     calibration = CalibrationConfig(steps=config.calibration_steps, seed=config.seed, threads=config.threads)
     anatomical = select(recordings, layout="anatomical", with_force=True)
     if not anatomical:
         raise DatasetError("the ablation needs anatomical-layout sessions with fingertip force")
-    train_users, test_users = split_users(anatomical, config.held_out_users, config.seed)
-    log(f"pre-training users {train_users}; held-out users {test_users}")
+    train_users, test_users = split_users(anatomical, config.held_out_users, config.seed, split, config.splits)
+    log(f"split {split}: pre-training users {train_users}; held-out users {test_users}")
     rows, reports = [], {}
     for variant in (v for v in variants() if v.key in config.variants):
         layout_recordings = select(recordings, layout=variant.layout, with_force=True)
@@ -115,12 +151,55 @@ def run_ablation(recordings, out_dir, config: AblationConfig = AblationConfig(),
                                                     out_dir / "models")
         rows.append(row)
         log(f"[{variant.name}] MAE {row['mae_n']:.3f} N, RMSE {row['rmse_n']:.3f} N")
-    result = {"config": asdict(config), "model": asdict(model_config), "train_users": train_users,
-              "test_users": test_users, "rows": rows, "checks": quality_checks(rows), "metrics": reports}
+    result = {"config": asdict(config), "protocol": protocol, "split": split, "model": asdict(model_config),
+              "train_users": train_users, "test_users": test_users, "rows": rows, "checks": quality_checks(rows),
+              "metrics": reports}
+    _write_result(result, out_dir)
+    return result
+
+
+def _protocol(config: AblationConfig, model_config: ModelConfig, train_config: TrainConfig) -> dict:
+    """What makes two runs of a split comparable (threads, the rows asked for and split selection do not)."""
+    ignored = ("threads", "variants", "only_split", "checkpoint_every", "log_every")
+    return {"ablation": {k: v for k, v in asdict(config).items() if k not in ignored}, "model": asdict(model_config),
+            "training": {k: v for k, v in asdict(train_config).items() if k not in ignored}}
+
+
+def _finished_split(path: pathlib.Path, protocol: dict, config: AblationConfig, split: int):
+    """The stored result of this split if it was run under the same protocol with every requested row."""
+    if not path.is_file():
+        return None
+    stored = json.loads(path.read_text())
+    wanted = {v.name for v in variants() if v.key in config.variants}
+    if stored.get("protocol") != json.loads(json.dumps(protocol)) or stored.get("split") != split or \
+            not wanted <= {row["variant"] for row in stored["rows"]}:
+        return None
+    stored["rows"] = [row for row in stored["rows"] if row["variant"] in wanted]
+    stored["checks"] = quality_checks(stored["rows"])
+    return stored
+
+
+MEAN_FIELDS = ("mae_n", "rmse_n", "hand_mae_n", "mean_pr_auc", "hand_pr_auc", "cold_mae_n", "user_only_mae_n")
+
+
+def _mean_rows(split_rows) -> list:
+    """Per variant: the mean of each metric over the splits, with the MAE's spread and per-split values."""
+    rows = []
+    for first in split_rows[0]:
+        same = [next(r for r in rows_k if r["variant"] == first["variant"]) for rows_k in split_rows]
+        row = {key: first[key] for key in ("variant", "layout", "kind")}
+        row.update({key: float(np.mean([r[key] for r in same])) for key in MEAN_FIELDS if key in first})
+        row["mae_n_sd"] = float(np.std([r["mae_n"] for r in same], ddof=1)) if len(same) > 1 else 0.0
+        row["mae_n_per_split"] = [r["mae_n"] for r in same]
+        rows.append(row)
+    return rows
+
+
+def _write_result(result: dict, out_dir: pathlib.Path):
+    out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
     (out_dir / "ablation.md").write_text(ablation_markdown(result))
-    plot_ablation(rows, out_dir / "ablation.png")
-    return result
+    plot_ablation(result["rows"], out_dir / "ablation.png")
 
 
 def _user_only_mae(layout_recordings, test_users, model_config, train_config, models_dir) -> float:
@@ -162,21 +241,37 @@ def quality_checks(rows) -> dict:
 
 
 def ablation_markdown(result: dict) -> str:
-    lines = [f"# EMG2Force ablation (held-out users {', '.join(result['test_users'])}, after calibration)", "",
-             "| variant | layout | MAE (N) | RMSE (N) | hand MAE (N) | mean PR AUC | hand PR AUC |",
-             "|---|---|---|---|---|---|---|"]
-    for row in result["rows"]:
-        lines.append(f"| {row['variant']} | {row['layout']} | {row['mae_n']:.3f} | {row['rmse_n']:.3f} | "
-                     f"{row['hand_mae_n']:.3f} | {row['mean_pr_auc']:.3f} | {row['hand_pr_auc']:.3f} |")
+    splits = result.get("splits")
+    if splits:
+        groups = "; ".join(", ".join(split["test_users"]) for split in splits)
+        lines = [f"# EMG2Force ablation: mean over {len(splits)} splits of held-out users ({groups}), "
+                 "after calibration", "",
+                 "| variant | layout | MAE (N) | MAE sd | MAE per split | RMSE (N) | hand MAE (N) | mean PR AUC |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for row in result["rows"]:
+            per_split = " / ".join(f"{mae:.3f}" for mae in row["mae_n_per_split"])
+            lines.append(f"| {row['variant']} | {row['layout']} | {row['mae_n']:.3f} | {row['mae_n_sd']:.3f} | "
+                         f"{per_split} | {row['rmse_n']:.3f} | {row['hand_mae_n']:.3f} | {row['mean_pr_auc']:.3f} |")
+    else:
+        lines = [f"# EMG2Force ablation (held-out users {', '.join(result['test_users'])}, after calibration)", "",
+                 "| variant | layout | MAE (N) | RMSE (N) | hand MAE (N) | mean PR AUC | hand PR AUC |",
+                 "|---|---|---|---|---|---|---|"]
+        for row in result["rows"]:
+            lines.append(f"| {row['variant']} | {row['layout']} | {row['mae_n']:.3f} | {row['rmse_n']:.3f} | "
+                         f"{row['hand_mae_n']:.3f} | {row['mean_pr_auc']:.3f} | {row['hand_pr_auc']:.3f} |")
     full = _row(result["rows"], "full")
     if full and "cold_mae_n" in full:
         lines += ["", f"Calibration: pre-trained model applied cold MAE {full['cold_mae_n']:.3f} N, calibrated "
                   f"{full['mae_n']:.3f} N, trained from scratch on the user's calibration data "
                   f"{full['user_only_mae_n']:.3f} N."]
-    lines += ["", "Quality checks:", ""]
+    lines += ["", "Quality checks" + (" (on the means):" if splits else ":"), ""]
     for key, value in result["checks"].items():
         shown = f"{value:.1%}" if isinstance(value, float) and ("reduction" in key or "gap" in key) else value
         lines.append(f"- {key}: {shown}")
+    if splits:
+        lines += ["", "Checks that hold per split: " + ", ".join(
+            f"{key} {sum(bool(split['checks'].get(key)) for split in splits)}/{len(splits)}"
+            for key, value in result["checks"].items() if isinstance(value, bool))]
     return "\n".join(lines) + "\n"
 
 
@@ -188,8 +283,14 @@ def plot_ablation(rows, path):
 
     figure, axis = plt.subplots(figsize=(9, 4))
     names = [r["variant"] for r in rows]
-    axis.bar(range(len(rows)), [r["mae_n"] for r in rows], color="tab:blue", label="MAE")
-    axis.bar(range(len(rows)), [r["rmse_n"] for r in rows], color="tab:blue", alpha=0.3, label="RMSE")
+    positions = range(len(rows))
+    axis.bar(positions, [r["mae_n"] for r in rows], color="tab:blue", label="MAE",
+             yerr=[r.get("mae_n_sd", 0.0) for r in rows], capsize=3)
+    axis.bar(positions, [r["rmse_n"] for r in rows], color="tab:blue", alpha=0.3, label="RMSE")
+    if "mae_n_per_split" in rows[0]:
+        for position, row in zip(positions, rows):
+            axis.plot([position] * len(row["mae_n_per_split"]), row["mae_n_per_split"], "k.",
+                      label="MAE per split" if position == 0 else None)
     axis.set_xticks(range(len(rows)), names, rotation=30, ha="right")
     axis.set_ylabel("force error (N)")
     axis.set_title("EMG2Force ablation on held-out users after calibration")

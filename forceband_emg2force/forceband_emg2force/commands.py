@@ -124,13 +124,17 @@ def _ablate(args) -> int:
         model_config, train_config = load_config(args.config)
         config = AblationConfig(steps=args.steps, calibration_steps=args.calibration_steps,
                                 held_out_users=args.held_out, seed=args.seed, threads=args.threads,
-                                variants=tuple(args.variants))
+                                variants=tuple(args.variants), splits=args.splits, only_split=args.split)
         result = run_ablation(load_recordings(args.data), args.out, config, model_config, train_config,
                               log=lambda text: print(text, file=sys.stderr))
     except _user_errors() as error:
         return _fail("ablate", error)
     print(ablation_markdown(result))
-    print(f"written: {args.out}/ablation.md, ablation.json, ablation.png, full_model_report/")
+    written = pathlib.Path(args.out)
+    if args.splits > 1:
+        written = written / f"split-{args.split}" if args.split is not None else written
+    print(f"written: {written}/ablation.md, ablation.json, ablation.png"
+          + (", full_model_report/" if args.splits == 1 or args.split is not None else ", split-*/"))
     return 0
 
 
@@ -217,7 +221,14 @@ def register(subparsers):
     ablate.add_argument("--steps", type=positive_int, default=1200, help="pre-training steps per variant")
     ablate.add_argument("--calibration-steps", type=non_negative_int, default=300)
     ablate.add_argument("--held-out", type=positive_int, default=2, help="held-out users (default 2)")
-    ablate.add_argument("--seed", type=int, default=0)
+    ablate.add_argument("--seed", type=int, default=0, help="seeds the user shuffle and training (default 0)")
+    ablate.add_argument("--splits", type=positive_int, default=1,
+                        help="repeat on this many disjoint groups of held-out users (OUT/split-K) and report the "
+                        "mean and spread per row; the held-out user differences are larger than most branch "
+                        "differences, so quote figures from several splits (default 1)")
+    ablate.add_argument("--split", type=non_negative_int,
+                        help="run only split K of --splits (finished splits are reused: run each split in its "
+                        "own process, then once more without --split to aggregate)")
     ablate.add_argument("--threads", type=positive_int, default=2)
     ablate.add_argument("--variants", nargs="+", choices=VARIANT_KEYS, default=list(VARIANT_KEYS),
                         help="rows to run (default all; the quality checks need all of them)")

@@ -1,10 +1,12 @@
 """`forceband ablate` end to end on the tiny dataset (real bags), and its quality checks on known rows."""
 import json
+from dataclasses import replace
 
 import pytest
 
 from forceband_emg2force import checkpoint
 from forceband_emg2force.ablate import AblationConfig, quality_checks, run_ablation
+from forceband_emg2force.data import DatasetError
 from forceband_emg2force.train import TrainConfig
 from forceband_emg2force.variants import CHANNEL_SUBSETS
 
@@ -28,16 +30,72 @@ def test_ablation_runs_the_chosen_rows_writes_its_report_and_resumes(tiny_record
     masked = checkpoint.load(tmp_path / "models" / "4_ch__mask.pt")
     assert masked.model_config.active_channels == list(CHANNEL_SUBSETS[4])
 
-    # Trained networks are kept: a second run (an interrupted ablation) does not train them again, and
-    # calibration and evaluation are deterministic, so it reports the same table.
+    # Trained networks are kept: a rerun of an ablation interrupted before its table was written does not
+    # train them again, and calibration and evaluation are deterministic, so it reports the same table.
     def network_stamps():
         return {p.name: p.stat().st_mtime_ns for p in (tmp_path / "models").iterdir() if "ridge" not in p.name}
 
     stamps = network_stamps()
     assert len(stamps) == 3  # full, 4 ch and the held-out user's user-only model
-    again = run_ablation(tiny_recordings, tmp_path, config, tiny_model_config, train, log=lambda _: None)
+    (tmp_path / "ablation.json").unlink()
+    log = []
+    again = run_ablation(tiny_recordings, tmp_path, config, tiny_model_config, train, log=log.append)
     assert network_stamps() == stamps
     assert again["rows"] == result["rows"]
+    assert not any("reusing" in line for line in log)
+
+
+@pytest.fixture(scope="module")
+def three_user_recordings(tmp_path_factory):
+    from forceband_bags.simulate import simulate_dataset
+    from forceband_emg2force.data import load_recordings
+
+    root = tmp_path_factory.mktemp("ablate") / "dataset"
+    simulate_dataset(root, users=3, minutes=0.2, calibration_minutes=0.1, seed=5, progress=False)
+    return load_recordings(root)
+
+
+def test_splits_hold_out_disjoint_users_run_separately_and_average(three_user_recordings, tiny_model_config,
+                                                                   tmp_path):
+    train = TrainConfig(batch_size=2, checkpoint_every=1)
+    config = AblationConfig(steps=2, calibration_steps=1, held_out_users=1, threads=1, variants=("full", "ridge"),
+                            splits=2)
+    quiet = dict(model_config=tiny_model_config, train_config=train, log=lambda _: None)
+
+    # One split in its own process first (as on a cluster): only its folder is written.
+    second = run_ablation(three_user_recordings, tmp_path, replace(config, only_split=1), **quiet)
+    assert (tmp_path / "split-1" / "ablation.json").is_file()
+    assert not (tmp_path / "split-0").exists() and not (tmp_path / "ablation.json").exists()
+    stamp = (tmp_path / "split-1" / "ablation.json").stat().st_mtime_ns
+
+    # The aggregating run reuses the finished split and runs the other one.
+    log = []
+    result = run_ablation(three_user_recordings, tmp_path, config, **{**quiet, "log": log.append})
+    assert (tmp_path / "split-1" / "ablation.json").stat().st_mtime_ns == stamp
+    assert any("split 1: reusing" in line for line in log)
+    first_users, second_users = (split["test_users"] for split in result["splits"])
+    assert second_users == second["test_users"] and not set(first_users) & set(second_users)
+    for row in result["rows"]:
+        per_split = [next(r for r in split["rows"] if r["variant"] == row["variant"])["mae_n"]
+                     for split in result["splits"]]
+        assert row["mae_n_per_split"] == per_split
+        assert row["mae_n"] == pytest.approx(sum(per_split) / 2)
+        assert row["mae_n_sd"] == pytest.approx(abs(per_split[0] - per_split[1]) / 2 ** 0.5)
+    assert "cold_mae_n" in result["rows"][0] and "full_vs_baseline_mae_reduction" in result["checks"]
+    assert "mean over 2 splits" in (tmp_path / "ablation.md").read_text()
+
+    # A different protocol is not mixed with stored splits: they are run again.
+    log.clear()
+    run_ablation(three_user_recordings, tmp_path, replace(config, calibration_steps=2), **{**quiet, "log": log.append})
+    assert not any("reusing" in line for line in log)
+    assert (tmp_path / "split-1" / "ablation.json").stat().st_mtime_ns != stamp
+
+
+def test_more_splits_than_the_users_allow_are_refused(three_user_recordings, tmp_path):
+    with pytest.raises(DatasetError, match="at least 5 users"):
+        run_ablation(three_user_recordings, tmp_path, AblationConfig(held_out_users=2, splits=2), log=lambda _: None)
+    with pytest.raises(ValueError, match="split 2 of 2"):
+        AblationConfig(splits=2, only_split=2)
 
 
 def test_unknown_variants_are_refused_with_the_choices():
