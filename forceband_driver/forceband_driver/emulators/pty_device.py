@@ -182,12 +182,12 @@ class PacedDevice:
                     self.dropped_samples += 1
                 slot += 1
             if out and self.link.plugged:
-                self.link.write(bytes(out))
-                if self.record_times:
-                    written = time.time_ns()
+                if self.record_times:   # before the write: a reader may decode these samples at once
                     self.sent_slots.extend(slots_sent)
                     self.scheduled_ns.extend(int(epoch_ns + n * period_ns) for n in slots_sent)
-                    self.written_ns.extend([written] * len(slots_sent))
+                self.link.write(bytes(out))
+                if self.record_times:
+                    self.written_ns.extend([time.time_ns()] * len(slots_sent))
             if not self.link.plugged:
                 self._stop.wait(0.01)
                 continue
