@@ -159,8 +159,9 @@ def _run_split(recordings, out_dir, split, config, model_config, train_config, l
 
 
 def _protocol(config: AblationConfig, model_config: ModelConfig, train_config: TrainConfig) -> dict:
-    """What makes two runs of a split comparable (threads, the rows asked for and split selection do not)."""
-    ignored = ("threads", "variants", "only_split", "checkpoint_every", "log_every")
+    """What makes two runs of a split comparable (threads, the rows asked for and how many splits there
+    are do not: split K holds out the same users whatever the count)."""
+    ignored = ("threads", "variants", "splits", "only_split", "checkpoint_every", "log_every")
     return {"ablation": {k: v for k, v in asdict(config).items() if k not in ignored}, "model": asdict(model_config),
             "training": {k: v for k, v in asdict(train_config).items() if k not in ignored}}
 

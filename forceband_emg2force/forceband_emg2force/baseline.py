@@ -8,7 +8,6 @@ same preprocessed windows as EMG2Force (same filters, normalisation and channel 
 streams over windows without holding them.
 """
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from forceband_driver.schema import FINGERS, SAMPLE_RATE_HZ
 
@@ -20,6 +19,8 @@ FIT_SUBSAMPLE = 5
 def envelope_features(x: np.ndarray, active: np.ndarray) -> np.ndarray:
     """(B, C + D, N) preprocessed windows -> (B, N, features): RMS at two scales and their squares for
     the active EMG channels, plus a constant."""
+    from scipy.ndimage import uniform_filter1d  # here, not at the top: EMG2Force checkpoints never need it
+
     emg = x[:, :active.size][:, active]
     power = emg.astype(np.float64) ** 2
     envelopes = [np.sqrt(uniform_filter1d(power, int(seconds * SAMPLE_RATE_HZ), axis=-1, mode="nearest"))

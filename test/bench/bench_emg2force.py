@@ -8,7 +8,8 @@
 2. Offline: `forceband label` on a one-hour simulated session bag (one session, no video): wall time
    of the whole command (interpreter and torch start included) -> multiples of real time, and the peak
    resident memory of the labeling process. The bag is simulated once and labeled --label-runs times;
-   the median is reported with the load average before each run (the machine is shared).
+   the median is reported with the load average before each run (the machine is shared). A 1-minute
+   bag labeled between the runs gives the fixed start-up cost, and so the steady-state rate.
 3. Training: pre-training samples per second on the CPU (windows of 1250 samples, batch 16), 1 and 2
    threads.
 
@@ -154,44 +155,59 @@ def bench_live(model_path, seconds: float, warmup_s: float = 6.0):
             "node_reported": node_reports[-1] if node_reports else {}}
 
 
-def bench_label(model_path, hours: float, work: pathlib.Path, runs: int = 1, threads: int = 1):
+STARTUP_BAG_MINUTES = 1.0
+"""A bag this short costs `forceband label` little more than starting up (interpreter, torch and scipy
+imports, checkpoint load): its wall time is the fixed cost, and the long bag's extra time over it is
+the steady-state rate (what labeling a long bag, or many, approaches)."""
+
+
+def _simulated_bag(root: pathlib.Path, minutes: float) -> pathlib.Path:
     from forceband_bags.simulate import simulate_dataset
 
-    minutes = hours * 60.0
-    dataset = work / "label_dataset"
-    started = time.monotonic()
-    simulate_dataset(dataset, users=1, minutes=minutes, calibration_minutes=0.0, progress=False,
+    simulate_dataset(root, users=1, minutes=minutes, calibration_minutes=0.0, progress=False,
                      session_minutes=minutes)
+    return next(p.parent for p in root.rglob("metadata.yaml"))
+
+
+def _label_once(bag: pathlib.Path, out: pathlib.Path, model_path, threads: int) -> dict:
+    load = os.getloadavg()[0]
+    started = time.monotonic()
+    process = subprocess.Popen([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model",
+                                str(model_path), "--quiet", "--threads", str(threads)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    watched, peak, rss_trace = psutil.Process(process.pid), 0, []
+    while process.poll() is None:
+        try:
+            rss = watched.memory_info().rss
+        except psutil.NoSuchProcess:
+            break
+        peak = max(peak, rss)
+        rss_trace.append(rss)
+        time.sleep(0.05)
+    wall = time.monotonic() - started
+    if process.returncode != 0:
+        raise RuntimeError(f"forceband label failed: {process.stderr.read().decode()[-2000:]}")
+    shutil.rmtree(out)
+    quarter = [rss_trace[int(len(rss_trace) * q)] / 2**20 for q in (0.25, 0.5, 0.75)] if rss_trace else []
+    return {"label_wall_s": wall, "peak_rss_mib": peak / 2**20, "rss_quartiles_mib": quarter, "load_before": load}
+
+
+def bench_label(model_path, hours: float, work: pathlib.Path, runs: int = 1, threads: int = 1):
+    started = time.monotonic()
+    bag = _simulated_bag(work / "label_dataset", hours * 60.0)
     simulated_s = time.monotonic() - started
-    bag = next(p.parent for p in dataset.rglob("metadata.yaml"))
+    short_bag = _simulated_bag(work / "startup_dataset", STARTUP_BAG_MINUTES)
     bag_bytes = sum(f.stat().st_size for f in bag.iterdir())
-    results = []
-    for run in range(runs):
-        out = work / f"labeled{run}"
-        load = os.getloadavg()[0]
-        started = time.monotonic()
-        process = subprocess.Popen([str(VENV_BIN / "forceband"), "label", str(bag), str(out), "--model",
-                                    str(model_path), "--quiet", "--threads", str(threads)],
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        watched, peak, rss_trace = psutil.Process(process.pid), 0, []
-        while process.poll() is None:
-            try:
-                rss = watched.memory_info().rss
-            except psutil.NoSuchProcess:
-                break
-            peak = max(peak, rss)
-            rss_trace.append(rss)
-            time.sleep(0.05)
-        wall = time.monotonic() - started
-        if process.returncode != 0:
-            raise RuntimeError(f"forceband label failed: {process.stderr.read().decode()[-2000:]}")
-        shutil.rmtree(out)
-        quarter = [rss_trace[int(len(rss_trace) * q)] / 2**20 for q in (0.25, 0.5, 0.75)] if rss_trace else []
-        results.append({"label_wall_s": wall, "x_real_time": hours * 3600.0 / wall, "peak_rss_mib": peak / 2**20,
-                        "rss_quartiles_mib": quarter, "load_before": load})
+    results, startups = [], []
+    for run in range(runs):   # interleaved, so both see the same machine load
+        startups.append(_label_once(short_bag, work / f"short{run}", model_path, threads)["label_wall_s"])
+        result = _label_once(bag, work / f"labeled{run}", model_path, threads)
+        results.append({**result, "x_real_time": hours * 3600.0 / result["label_wall_s"]})
     median = sorted(results, key=lambda r: r["label_wall_s"])[len(results) // 2]
+    startup_s = float(np.median(startups))
+    steady = (hours * 60.0 - STARTUP_BAG_MINUTES) * 60.0 / max(median["label_wall_s"] - startup_s, 1e-9)
     return {"hours": hours, "bag_mib": bag_bytes / 2**20, "simulate_s": simulated_s, "threads": threads,
-            "runs": results, **median}
+            "runs": results, "startup_s": startup_s, "steady_x_real_time": steady, **median}
 
 
 def bench_training(steps: int):
@@ -244,7 +260,9 @@ def main():
                       f"load average before {run['load_before']:.2f}", flush=True)
             print(f"label: {label['hours']:g} h bag ({label['bag_mib']:.0f} MiB), torch threads {label['threads']}, "
                   f"median of {len(label['runs'])}: {label['label_wall_s']:.2f} s = {label['x_real_time']:.0f}x "
-                  f"real time, peak RSS {label['peak_rss_mib']:.0f} MiB", flush=True)
+                  f"real time, peak RSS {label['peak_rss_mib']:.0f} MiB; fixed cost (a {STARTUP_BAG_MINUTES:g}-min "
+                  f"bag) {label['startup_s']:.2f} s, steady state {label['steady_x_real_time']:.0f}x real time",
+                  flush=True)
         if args.only in (None, "train"):
             for name, values in bench_training(args.train_steps).items():
                 print(f"train ({name}): {values['windows_per_s']:.1f} windows/s = {values['samples_per_s']:.0f} "
