@@ -11,8 +11,10 @@ mcap_index reads back. Nothing of the original is re-encoded.
 
 Use: `MessageAppender(source, tail_path, ...)` checks the source and finds where its data section
 ends; `add_messages()` writes chunks to `tail_path` as they fill, so memory stays bounded; copy the
-source to the target (any way, e.g. in a background thread); `finish(target)` cuts the copy at the
-original DataEnd and appends the tail, summary and footer.
+source to the target (any way, e.g. in a background thread); `finish(target, metadata)` cuts the copy
+at the original DataEnd and appends the tail, any replacement Metadata records (rosbag2 keeps a copy of
+the bag's metadata.yaml in one named "rosbag2"; the summary then indexes the new record, the old one
+stays in the data section unindexed), summary and footer.
 """
 import io
 import os
@@ -25,8 +27,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import FOOTER_SIZE, make_reader
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, MessageIndex, Schema, Statistics,
-                          SummaryOffset)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, MessageIndex, Metadata, MetadataIndex,
+                          Schema, Statistics, SummaryOffset)
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.writer import MCAP0_MAGIC
 
@@ -74,7 +76,7 @@ class MessageAppender:
                                metadata=channel_metadata)
         self.count, self.start, self.end = 0, None, None
         self._tail = tail_path.open("xb")
-        self._chunk_indexes = []
+        self._chunk_indexes, self._metadata_indexes = [], []
         head = RecordBuilder()
         self.schema.write(head)
         self.channel.write(head)
@@ -138,14 +140,26 @@ class MessageAppender:
         self.end = self._chunk_end if self.end is None else max(self.end, self._chunk_end)
         self._reset_chunk()
 
+    def flush(self):
+        """Write out the chunk being filled (count, start and end then cover every message added)."""
+        self._flush_chunk()
+
     def close(self):
         """Stop without finishing (after a failure); the tail file is left to the caller to delete."""
         self._tail.close()
 
-    def finish(self, target: pathlib.Path):
-        """`target` holds a byte copy of the source: cut it at the DataEnd, append the new chunks,
-        DataEnd, summary and footer."""
+    def finish(self, target: pathlib.Path, metadata: dict = None):
+        """`target` holds a byte copy of the source: cut it at the DataEnd, append the new chunks, the
+        Metadata records given ({name: {key: value}}, each replacing the original's of that name in the
+        index), DataEnd, summary and footer."""
         self._flush_chunk()
+        for name, values in (metadata or {}).items():
+            records = RecordBuilder()
+            Metadata(name=name, metadata=values).write(records)
+            data = records.end()
+            self._metadata_indexes.append(MetadataIndex(offset=self.data_end + self._tail.tell(), length=len(data),
+                                                        name=name))
+            self._tail.write(data)
         self._tail.close()
         with target.open("r+b") as out, pathlib.Path(self._tail.name).open("rb") as tail:
             out.truncate(self.data_end)
@@ -160,6 +174,7 @@ class MessageAppender:
     def _summary(self, summary_start: int) -> bytes:
         original = self.summary
         stats = original.statistics
+        replaced = {m.name for m in self._metadata_indexes}
         counts = dict(stats.channel_message_counts)
         counts[self.channel.id] = self.count
         starts = [t for t in (stats.message_start_time if stats.message_count else None, self.start) if t is not None]
@@ -168,14 +183,15 @@ class MessageAppender:
             attachment_count=stats.attachment_count, channel_count=stats.channel_count + 1,
             channel_message_counts=counts, chunk_count=stats.chunk_count + len(self._chunk_indexes),
             message_count=stats.message_count + self.count, message_start_time=min(starts, default=0),
-            message_end_time=max(ends, default=0), metadata_count=stats.metadata_count,
+            message_end_time=max(ends, default=0), metadata_count=stats.metadata_count + len(self._metadata_indexes),
             schema_count=stats.schema_count + 1)
         groups = [(Opcode.SCHEMA, [*original.schemas.values(), self.schema]),
                   (Opcode.CHANNEL, [*original.channels.values(), self.channel]),
                   (Opcode.STATISTICS, [statistics]),
                   (Opcode.CHUNK_INDEX, [*original.chunk_indexes, *self._chunk_indexes]),
                   (Opcode.ATTACHMENT_INDEX, list(original.attachment_indexes)),
-                  (Opcode.METADATA_INDEX, list(original.metadata_indexes))]
+                  (Opcode.METADATA_INDEX, [*(m for m in original.metadata_indexes if m.name not in replaced),
+                                           *self._metadata_indexes])]
         builder = RecordBuilder()
         offsets = []
         for opcode, group in groups:

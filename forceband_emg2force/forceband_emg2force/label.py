@@ -454,15 +454,21 @@ class _AppendedLabels:
     def abort(self):
         self._appender.close()
 
-    def close(self) -> dict:
-        """After the copy is complete: finish the file; what it adds to the bag's metadata."""
-        self._appender.finish(self.target)
+    def close(self, merge) -> dict:
+        """After the copy is complete: finish the file, with the merged metadata also in its "rosbag2"
+        record (as rosbag2 and rosbags keep it), so the file alone still describes itself."""
+        import yaml
+
+        self._appender.flush()
         count = self._appender.count
         timing = {"starting_time": {"nanoseconds_since_epoch": self._appender.start or 0},
                   "duration": {"nanoseconds": (self._appender.end or 0) - (self._appender.start or 0)}}
-        return {"relative_file_paths": [self.target.name], "message_count": count, **timing,
-                "topics_with_message_count": [{**self.topic, "message_count": count}],
-                "files": [{"path": self.target.name, **timing, "message_count": count}]}
+        merged = merge({"relative_file_paths": [self.target.name], "message_count": count, **timing,
+                        "topics_with_message_count": [{**self.topic, "message_count": count}],
+                        "files": [{"path": self.target.name, **timing, "message_count": count}]})
+        serialized = yaml.safe_dump(merged["rosbag2_bagfile_information"], sort_keys=False).strip()
+        self._appender.finish(self.target, {"rosbag2": {"serialized_metadata": serialized}})
+        return merged
 
 
 class _RosbagsLabels:
@@ -494,7 +500,7 @@ class _RosbagsLabels:
     def abort(self):
         self._writer.close()
 
-    def close(self) -> dict:
+    def close(self, merge) -> dict:
         import yaml
 
         self._writer.close()
@@ -502,7 +508,7 @@ class _RosbagsLabels:
         name = info["relative_file_paths"][0]
         os.replace(self.directory / name, self.directory.parent / name)
         shutil.rmtree(self.directory)
-        return info
+        return merge(info)
 
 
 def _labels_writer(staging: pathlib.Path, info: dict, files: list):
@@ -581,11 +587,10 @@ def label_bag(in_bag, out_bag, model: ForceModel, hop: int = None, progress: boo
             writer.abort()
             raise
         copier.result()
-        added = writer.close()
         summary = {"model_kind": model.kind, "channels": list(model.channel_names), "blocks": labeler.blocks,
                    "samples": labeler.samples, "gaps": labeler.gaps, "source": str(in_bag),
                    "history": model.history}
-        merged = _merged_metadata(original, added, json.dumps(summary, sort_keys=True))
+        merged = writer.close(lambda added: _merged_metadata(original, added, json.dumps(summary, sort_keys=True)))
         (staging / "metadata.yaml").write_text(yaml.safe_dump(merged, sort_keys=False, default_flow_style=False))
         if out_bag.exists():
             raise LabelError(f"{out_bag} appeared while labeling: choose a new output path")

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.rosbag2 import Reader
 
 from forceband_bags.messages import decode_block
@@ -184,6 +185,16 @@ def test_labeled_bag_reads_as_one_bag_with_the_original_bytes(session_bag, tiny_
     custom = custom_data(out)
     assert {k: v for k, v in custom.items() if k != LABEL_CUSTOM_DATA_KEY} == custom_data(session_bag)
     assert json.loads(custom[LABEL_CUSTOM_DATA_KEY])["samples"] == labeled.num_samples
+
+    # The file's own copy of the metadata (rosbag2's "rosbag2" record, which tools read when there is
+    # no metadata.yaml) is the labeled bag's, not the input's.
+    with (out / source.name).open("rb") as stream:
+        records = [m for m in make_reader(stream).iter_metadata() if m.name == "rosbag2"]
+    assert len(records) == 1
+    embedded = yaml.safe_load(records[0].metadata["serialized_metadata"])
+    assert embedded == yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert {t["topic_metadata"]["name"]: t["message_count"] for t in embedded["topics_with_message_count"]}[
+        TOPIC_FINGER_FORCES_ESTIMATED] == summary["blocks"]
 
 
 def test_a_sqlite3_bag_read_in_small_batches_gets_the_same_labels(session_bag, tiny_checkpoint, tmp_path,
