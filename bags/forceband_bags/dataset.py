@@ -92,9 +92,10 @@ def _read_topics(bag_dir: pathlib.Path, topics, recover: bool):
                 result.setdefault(entry.topic, (entry.msgtype, []))[1].append(data)
         return result, {}
     try:
-        files = storage_files(bag_dir)
-        if len(files) == 1 and files[0].suffix == ".mcap" and not is_compressed(bag_information(bag_dir)):
-            indexed = mcap_index.read_topics(files[0], topics)
+        information = bag_information(bag_dir)
+        files = [bag_dir / pathlib.PurePath(name).name for name in information.get("relative_file_paths", [])]
+        if files and all(f.suffix == ".mcap" and f.is_file() for f in files) and not is_compressed(information):
+            indexed = mcap_index.read_topics(files, topics)
             if indexed is not None:
                 return indexed, custom_data(bag_dir)
         with Reader(bag_dir) as reader:

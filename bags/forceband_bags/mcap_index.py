@@ -20,17 +20,29 @@ MESSAGE_RECORD_HEADER = 1 + 8 + 2 + 4 + 8 + 8
 """opcode, record length, channel id, sequence, log time, publish time — then the CDR payload."""
 
 
-def read_topics(path: pathlib.Path, topics):
-    """{topic: (msgtype, [CDR bytes in log-time order])} for the wanted topics, or None when the file has
-    no usable index (see indexed_chunks)."""
-    opened = _open_indexed(path, topics)
-    if opened is None:
-        return None
-    reader, chunks, wanted = opened
-    result = {topic: (reader.channels[cid].schema, []) for cid, topic in wanted.items()}
-    for found in _chunk_generator(reader, chunks, wanted):
-        for topic, messages in found.items():
-            result[topic][1].extend(messages.messages())
+def read_topics(paths, topics):
+    """{topic: (msgtype, [CDR bytes in log-time order])} for the wanted topics from the files of one bag
+    in their metadata order (a split recording continues each topic from one file to the next), or None
+    when a file has no usable index (see indexed_chunks) or a topic goes back in time from one file to
+    the next, or changes type (then a merge by time is needed: use rosbags' iteration)."""
+    result, latest = {}, {}
+    for path in paths:
+        opened = _open_indexed(path, topics)
+        if opened is None:
+            return None
+        reader, chunks, wanted = opened
+        if any(result.setdefault(topic, (reader.channels[cid].schema, []))[0] != reader.channels[cid].schema
+               for cid, topic in wanted.items()):
+            reader.close()
+            return None
+        for found in _chunk_generator(reader, chunks, wanted):
+            for topic, messages in found.items():
+                if not len(messages):
+                    continue
+                if messages.log_times[0] < latest.get(topic, 0):
+                    return None   # dropping the generator closes the file
+                latest[topic] = int(messages.log_times[-1])
+                result[topic][1].extend(messages.messages())
     return result
 
 

@@ -1,6 +1,9 @@
 """The dataset reader on real bags on disk: exact values, alignment, gaps, foreign bags, windows, splits."""
+import pathlib
+
 import numpy as np
 import pytest
+import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -201,7 +204,7 @@ def test_indexed_mcap_fast_path_matches_rosbags_iteration(tmp_path, bags):
     bags.write_bag(tmp_path / "bag", n=3000, video_fps=30.0, drop_blocks=(7,))
     topics = {"/forceband/emg", "/forceband/imu", "/forceband/fingertip_force", "/camera/image/compressed",
               "/forceband/session"}
-    fast = mcap_index.read_topics(next((tmp_path / "bag").glob("*.mcap")), topics)
+    fast = mcap_index.read_topics([next((tmp_path / "bag").glob("*.mcap"))], topics)
     with Reader(tmp_path / "bag") as reader:
         slow = {}
         for connection, _, data in reader.messages([c for c in reader.connections if c.topic in topics]):
@@ -209,6 +212,58 @@ def test_indexed_mcap_fast_path_matches_rosbags_iteration(tmp_path, bags):
     assert set(fast) == topics
     for topic in topics:
         assert fast[topic][1] == slow[topic], topic
+
+
+def _split_recording(source: pathlib.Path, target: pathlib.Path, parts: int):
+    """The bag as `ros2 bag record --max-bag-size` leaves it: NAME_0.mcap, NAME_1.mcap, ... cut at equal
+    log-time intervals, each written by rosbags with the same connections, and one metadata.yaml."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(source) as reader:
+        connections = list(reader.connections)
+        messages = [(c.id, t, bytes(d)) for c, t, d in reader.messages()]
+        information = yaml.safe_load((source / "metadata.yaml").read_text())
+    first, last = min(t for _, t, _ in messages), max(t for _, t, _ in messages)
+    edges = [first + (last + 1 - first) * k // parts for k in range(parts + 1)]
+    target.mkdir()
+    names, files = [], []
+    for part in range(parts):
+        scratch = target.parent / f"part{part}"
+        with Writer(scratch, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+            added = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest,
+                                                 serialization_format="cdr") for c in connections}
+            for cid, stamp, data in messages:
+                if edges[part] <= stamp < edges[part + 1]:
+                    writer.write(added[cid], stamp, data)
+        written = yaml.safe_load((scratch / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        names.append(f"{target.name}_{part}.mcap")
+        (scratch / written["relative_file_paths"][0]).rename(target / names[-1])
+        files.append({**written["files"][0], "path": names[-1]})
+    information["rosbag2_bagfile_information"].update(relative_file_paths=names, files=files)
+    (target / "metadata.yaml").write_text(yaml.safe_dump(information))
+
+
+def test_a_split_recording_reads_through_the_index_like_the_single_file(tmp_path, bags):
+    from rosbags.rosbag2 import Reader
+
+    from forceband_bags import mcap_index
+
+    bags.write_bag(tmp_path / "bag", n=3000, video_fps=30.0, drop_blocks=(7,))
+    _split_recording(tmp_path / "bag", tmp_path / "split", parts=3)
+    topics = {"/forceband/emg", "/forceband/imu", "/forceband/fingertip_force", "/camera/image/compressed"}
+    files = [tmp_path / "split" / f"split_{k}.mcap" for k in range(3)]
+    fast = mcap_index.read_topics(files, topics)
+    with Reader(tmp_path / "split") as reader:
+        slow = {}
+        for connection, _, data in reader.messages([c for c in reader.connections if c.topic in topics]):
+            slow.setdefault(connection.topic, []).append(bytes(data))
+    assert fast is not None and {topic: fast[topic][1] for topic in topics} == slow
+    assert mcap_index.read_topics(files[::-1], topics) is None, "files out of time order need rosbags' merge"
+
+    whole, split = read_session(tmp_path / "bag"), read_session(tmp_path / "split")
+    for stream in ("emg", "imu", "force", "valid", "frame_index", "sample_times_ns"):
+        np.testing.assert_array_equal(getattr(split, stream), getattr(whole, stream), err_msg=stream)
+    assert split.metadata == whole.metadata
 
 
 @pytest.mark.parametrize("keep", [0.05, 0.31, 0.5, 0.77, 0.999])
