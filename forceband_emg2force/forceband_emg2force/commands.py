@@ -243,6 +243,8 @@ def register(subparsers):
     label.add_argument("--model", required=True, help="the user's calibrated checkpoint")
     label.add_argument("--hop", type=positive_int,
                        help="samples between windows (default: 4/5 of a window, i.e. 1 s of cross-fade)")
-    label.add_argument("--threads", type=positive_int, default=2)
+    label.add_argument("--threads", type=positive_int, default=1,
+                       help="torch threads of the model (default 1: the model already runs on a worker thread "
+                       "beside the reader; on 2 cores a second torch thread measured 23%% slower)")
     label.add_argument("--quiet", action="store_true", help="no progress bar")
     label.set_defaults(func=_label)
