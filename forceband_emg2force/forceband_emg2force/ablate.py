@@ -10,7 +10,7 @@ spaced 8-channel layout (its own recordings, same users and protocol) and the cl
 baseline. For the full model it also reports the pre-trained model applied cold (no calibration) and a
 model trained from scratch on the held-out user's calibration data, for the calibration gap.
 
-Which two users are held out moves the numbers by more than most branch differences, so `splits` > 1
+Which users are held out moves the numbers by more than most branch differences, so `splits` > 1
 repeats the whole protocol on disjoint groups of held-out users (consecutive slices of one seeded
 shuffle, like cross-validation folds), each in OUT/split-K, and reports the mean and spread per row;
 the quality checks then apply to the means.
@@ -54,7 +54,6 @@ class AblationConfig:
             raise ValueError(f"unknown or no ablation variants {unknown}; choose from {', '.join(VARIANT_KEYS)}")
         if self.splits < 1 or (self.only_split is not None and not 0 <= self.only_split < self.splits):
             raise ValueError(f"split {self.only_split} of {self.splits}: need splits >= 1 and 0 <= split < splits")
-
 
 
 def split_users(recordings, held_out: int, seed: int, split: int = 0, splits: int = 1):
