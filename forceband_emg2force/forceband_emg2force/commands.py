@@ -130,11 +130,12 @@ def _ablate(args) -> int:
     except _user_errors() as error:
         return _fail("ablate", error)
     print(ablation_markdown(result))
-    written = pathlib.Path(args.out)
-    if args.splits > 1:
-        written = written / f"split-{args.split}" if args.split is not None else written
-    print(f"written: {written}/ablation.md, ablation.json, ablation.png"
-          + (", full_model_report/" if args.splits == 1 or args.split is not None else ", split-*/"))
+    out = pathlib.Path(args.out)
+    if args.splits > 1 and args.split is None:
+        print(f"written: {out}/ablation.md, ablation.json, ablation.png (the mean); each split in {out}/split-K/")
+    else:
+        out = out / f"split-{args.split}" if args.splits > 1 else out
+        print(f"written: {out}/ablation.md, ablation.json, ablation.png, full_model_report/")
     return 0
 
 
