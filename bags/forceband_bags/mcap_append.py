@@ -115,9 +115,10 @@ class MessageAppender:
             self.count += take
             done += take
             if self._records.count >= CHUNK_BYTES:
-                self._flush_chunk()
+                self.flush()
 
-    def _flush_chunk(self):
+    def flush(self):
+        """Write out the chunk being filled (count, start and end then cover every message added)."""
         if not self._index:
             return
         data = self._records.end()
@@ -140,10 +141,6 @@ class MessageAppender:
         self.end = self._chunk_end if self.end is None else max(self.end, self._chunk_end)
         self._reset_chunk()
 
-    def flush(self):
-        """Write out the chunk being filled (count, start and end then cover every message added)."""
-        self._flush_chunk()
-
     def close(self):
         """Stop without finishing (after a failure); the tail file is left to the caller to delete."""
         self._tail.close()
@@ -152,7 +149,7 @@ class MessageAppender:
         """`target` holds a byte copy of the source: cut it at the DataEnd, append the new chunks, the
         Metadata records given ({name: {key: value}}, each replacing the original's of that name in the
         index), DataEnd, summary and footer."""
-        self._flush_chunk()
+        self.flush()
         for name, values in (metadata or {}).items():
             records = RecordBuilder()
             Metadata(name=name, metadata=values).write(records)

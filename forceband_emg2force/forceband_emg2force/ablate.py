@@ -242,23 +242,20 @@ def quality_checks(rows) -> dict:
 
 def ablation_markdown(result: dict) -> str:
     splits = result.get("splits")
+    columns = [("variant", lambda r: r["variant"]), ("layout", lambda r: r["layout"]),
+               ("MAE (N)", lambda r: f"{r['mae_n']:.3f}")]
     if splits:
         groups = "; ".join(", ".join(split["test_users"]) for split in splits)
-        lines = [f"# EMG2Force ablation: mean over {len(splits)} splits of held-out users ({groups}), "
-                 "after calibration", "",
-                 "| variant | layout | MAE (N) | MAE sd | MAE per split | RMSE (N) | hand MAE (N) | mean PR AUC |",
-                 "|---|---|---|---|---|---|---|---|"]
-        for row in result["rows"]:
-            per_split = " / ".join(f"{mae:.3f}" for mae in row["mae_n_per_split"])
-            lines.append(f"| {row['variant']} | {row['layout']} | {row['mae_n']:.3f} | {row['mae_n_sd']:.3f} | "
-                         f"{per_split} | {row['rmse_n']:.3f} | {row['hand_mae_n']:.3f} | {row['mean_pr_auc']:.3f} |")
+        title = f"# EMG2Force ablation: mean over {len(splits)} splits of held-out users ({groups}), after calibration"
+        columns += [("MAE sd", lambda r: f"{r['mae_n_sd']:.3f}"),
+                    ("MAE per split", lambda r: " / ".join(f"{mae:.3f}" for mae in r["mae_n_per_split"]))]
     else:
-        lines = [f"# EMG2Force ablation (held-out users {', '.join(result['test_users'])}, after calibration)", "",
-                 "| variant | layout | MAE (N) | RMSE (N) | hand MAE (N) | mean PR AUC | hand PR AUC |",
-                 "|---|---|---|---|---|---|---|"]
-        for row in result["rows"]:
-            lines.append(f"| {row['variant']} | {row['layout']} | {row['mae_n']:.3f} | {row['rmse_n']:.3f} | "
-                         f"{row['hand_mae_n']:.3f} | {row['mean_pr_auc']:.3f} | {row['hand_pr_auc']:.3f} |")
+        title = f"# EMG2Force ablation (held-out users {', '.join(result['test_users'])}, after calibration)"
+    columns += [("RMSE (N)", lambda r: f"{r['rmse_n']:.3f}"), ("hand MAE (N)", lambda r: f"{r['hand_mae_n']:.3f}"),
+                ("mean PR AUC", lambda r: f"{r['mean_pr_auc']:.3f}"),
+                ("hand PR AUC", lambda r: f"{r['hand_pr_auc']:.3f}")]
+    lines = [title, "", "| " + " | ".join(name for name, _ in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(row) for _, cell in columns) + " |" for row in result["rows"]]
     full = _row(result["rows"], "full")
     if full and "cold_mae_n" in full:
         lines += ["", f"Calibration: pre-trained model applied cold MAE {full['cold_mae_n']:.3f} N, calibrated "

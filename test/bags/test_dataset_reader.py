@@ -196,19 +196,25 @@ def test_windows_skip_gaps(tmp_path, bags):
     assert all(not (s <= 1500 < s + 1250) for s in starts) and len(starts) == 3
 
 
-def test_indexed_mcap_fast_path_matches_rosbags_iteration(tmp_path, bags):
+def _rosbags_topics(bag, topics) -> dict:
+    """{topic: [CDR bytes]} through rosbags' own time-ordered iteration: what the fast paths must equal."""
     from rosbags.rosbag2 import Reader
 
+    with Reader(bag) as reader:
+        found = {}
+        for connection, _, data in reader.messages([c for c in reader.connections if c.topic in topics]):
+            found.setdefault(connection.topic, []).append(bytes(data))
+    return found
+
+
+def test_indexed_mcap_fast_path_matches_rosbags_iteration(tmp_path, bags):
     from forceband_bags import mcap_index
 
     bags.write_bag(tmp_path / "bag", n=3000, video_fps=30.0, drop_blocks=(7,))
     topics = {"/forceband/emg", "/forceband/imu", "/forceband/fingertip_force", "/camera/image/compressed",
               "/forceband/session"}
     fast = mcap_index.read_topics([next((tmp_path / "bag").glob("*.mcap"))], topics)
-    with Reader(tmp_path / "bag") as reader:
-        slow = {}
-        for connection, _, data in reader.messages([c for c in reader.connections if c.topic in topics]):
-            slow.setdefault(connection.topic, []).append(bytes(data))
+    slow = _rosbags_topics(tmp_path / "bag", topics)
     assert set(fast) == topics
     for topic in topics:
         assert fast[topic][1] == slow[topic], topic
@@ -244,8 +250,6 @@ def _split_recording(source: pathlib.Path, target: pathlib.Path, parts: int):
 
 
 def test_a_split_recording_reads_through_the_index_like_the_single_file(tmp_path, bags):
-    from rosbags.rosbag2 import Reader
-
     from forceband_bags import mcap_index
 
     bags.write_bag(tmp_path / "bag", n=3000, video_fps=30.0, drop_blocks=(7,))
@@ -253,10 +257,7 @@ def test_a_split_recording_reads_through_the_index_like_the_single_file(tmp_path
     topics = {"/forceband/emg", "/forceband/imu", "/forceband/fingertip_force", "/camera/image/compressed"}
     files = [tmp_path / "split" / f"split_{k}.mcap" for k in range(3)]
     fast = mcap_index.read_topics(files, topics)
-    with Reader(tmp_path / "split") as reader:
-        slow = {}
-        for connection, _, data in reader.messages([c for c in reader.connections if c.topic in topics]):
-            slow.setdefault(connection.topic, []).append(bytes(data))
+    slow = _rosbags_topics(tmp_path / "split", topics)
     assert fast is not None and {topic: fast[topic][1] for topic in topics} == slow
     assert mcap_index.read_topics(files[::-1], topics) is None, "files out of time order need rosbags' merge"
 
