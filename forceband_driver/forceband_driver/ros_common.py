@@ -23,6 +23,15 @@ STREAM_QOS = QoSProfile(
 """Sensor streams: reliable so a recorder on the same machine never loses a block; 2000 messages
 (8 s of per-sample IMU, far more of EMG blocks) absorb a subscriber that stalls for seconds."""
 
+LATEST_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+)
+"""Control inputs, where only the newest value counts: a deeper queue turns a busy executor into delay
+(50 queued GripForce messages at 250 Hz are 200 ms old, twice the force controller's staleness limit)."""
+
 DIAGNOSTIC_LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
                      "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
 

@@ -93,7 +93,14 @@ def _robot_sim(args) -> int:
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
-        thread = threading.Thread(target=executor.spin, daemon=True)
+        stop = threading.Event()
+
+        def spin_until_stopped():
+            """executor.shutdown() from another thread races a spin in progress; stop it between spins."""
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+
+        thread = threading.Thread(target=spin_until_stopped, daemon=True)
         thread.start()
         deadline = time.monotonic() + args.timeout
         try:
@@ -108,10 +115,11 @@ def _robot_sim(args) -> int:
         except KeyboardInterrupt:
             pass
         finally:
-            executor.shutdown(timeout_sec=2.0)
+            stop.set()
             thread.join(timeout=2.0)
             for node in nodes:
                 node.destroy_node()
+            executor.shutdown(timeout_sec=2.0)
             rclpy.try_shutdown()
     print("peak measured grip force per stage: " + ", ".join(f"{k} {v:.1f} N" for k, v in peaks.items()))
     if not player.done:

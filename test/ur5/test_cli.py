@@ -46,7 +46,8 @@ def test_arm_node_rtde_backend_without_a_robot_explains():
 def test_robot_sim_runs_the_node_graph_through_a_pick_squeeze_place():
     completed = subprocess.run(CLI + ["robot-sim", "--object", "face_wash", "--timeout", "90"],
                                capture_output=True, text=True, timeout=150)
-    assert completed.returncode == 0, completed.stderr[-2000:]
+    assert completed.returncode == 0, completed.stdout[-2000:] + completed.stderr[-2000:]
+    assert "stale" not in completed.stdout, "the controller gets every fingertip force in time (latest-value QoS)"
     assert "PRE_GRASP paused=1" in completed.stdout and "TRACKING  paused=0" in completed.stdout
     peaks = dict(item.strip().rsplit(" ", 2)[:2] for item in
                  completed.stdout.split("peak measured grip force per stage:")[1].strip().split(","))

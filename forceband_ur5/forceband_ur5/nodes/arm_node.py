@@ -9,8 +9,8 @@ from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 
-from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterError, ParameterSpec, declare_parameters,
-                                         non_empty, positive, run_node)
+from forceband_driver.ros_common import (LATEST_QOS, DiagnosticsPublisher, ParameterError, ParameterSpec,
+                                         declare_parameters, non_empty, positive, run_node)
 from forceband_driver.schema import TOPIC_EE_ACTION
 from forceband_msgs.msg import EndEffectorAction
 from forceband_ur5.arm.interface import ArmError, pose_from_action
@@ -65,7 +65,7 @@ class ArmNode(Node):
         self._diagnostics = DiagnosticsPublisher(self, f"ur5-{p['backend']}")
         self._pose_publisher = self.create_publisher(PoseStamped, TOPIC_TCP_POSE, 10)
         self._joint_publisher = self.create_publisher(JointState, TOPIC_JOINT_STATES, 10)
-        self.create_subscription(EndEffectorAction, TOPIC_EE_ACTION, self._on_action, 10)
+        self.create_subscription(EndEffectorAction, TOPIC_EE_ACTION, self._on_action, LATEST_QOS)
         self.create_timer(self._period, self._tick)
         self.health = None
         self._last_report = 0.0

@@ -7,7 +7,8 @@ from dataclasses import fields
 
 from rclpy.node import Node
 
-from forceband_driver.ros_common import ParameterError, ParameterSpec, declare_parameters, positive, run_node
+from forceband_driver.ros_common import (LATEST_QOS, ParameterError, ParameterSpec, declare_parameters, positive,
+                                         run_node)
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState, GripForce, GripperCommand, GripperState
 from forceband_ur5.controller import ControllerConfig, ControllerInput, ForceController
@@ -44,9 +45,9 @@ class ForceControllerNode(Node):
         self._gripper = None
         self._command_publisher = self.create_publisher(GripperCommand, TOPIC_GRIPPER_COMMAND, 10)
         self._state_publisher = self.create_publisher(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, 10)
-        self.create_subscription(EndEffectorAction, TOPIC_EE_ACTION, self._on_action, 10)
-        self.create_subscription(GripForce, TOPIC_GRIP_FORCE, self._on_force, 50)
-        self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, 10)
+        self.create_subscription(EndEffectorAction, TOPIC_EE_ACTION, self._on_action, LATEST_QOS)
+        self.create_subscription(GripForce, TOPIC_GRIP_FORCE, self._on_force, LATEST_QOS)
+        self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, LATEST_QOS)
         self._period = 1.0 / p["rate_hz"]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)

@@ -6,7 +6,7 @@ import time
 
 from rclpy.node import Node
 
-from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
+from forceband_driver.ros_common import (LATEST_QOS, DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
                                          non_negative, positive, run_node)
 from forceband_msgs.msg import GripperCommand as GripperCommandMsg
 from forceband_msgs.msg import GripperState
@@ -53,7 +53,7 @@ class GripperNode(Node):
         self._calibration = PositionCalibration(p["open_count"], float(p["open_mm"]), p["closed_count"],
                                                 float(p["closed_mm"]))
         self._publisher = self.create_publisher(GripperState, TOPIC_GRIPPER_STATE, 10)
-        self.create_subscription(GripperCommandMsg, TOPIC_GRIPPER_COMMAND, self._on_command, 10)
+        self.create_subscription(GripperCommandMsg, TOPIC_GRIPPER_COMMAND, self._on_command, LATEST_QOS)
         self._diagnostics = DiagnosticsPublisher(self, f"robotiq-{p['transport']}")
         self._pending = None
         self._lock = threading.Lock()

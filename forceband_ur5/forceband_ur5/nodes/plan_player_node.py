@@ -4,7 +4,7 @@ reports policy_paused, plan time stands still and the last action is repeated.""
 import numpy as np
 from rclpy.node import Node
 
-from forceband_driver.ros_common import ParameterSpec, declare_parameters, positive, run_node
+from forceband_driver.ros_common import LATEST_QOS, ParameterSpec, declare_parameters, positive, run_node
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState
 from forceband_ur5.plans import PLAN_KINDS, ScriptedPlan
@@ -30,7 +30,7 @@ class PlanPlayerNode(Node):
         self.paused = False
         self.stage = "pick"
         self._publisher = self.create_publisher(EndEffectorAction, TOPIC_EE_ACTION, 10)
-        self.create_subscription(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, self._on_state, 10)
+        self.create_subscription(ForceControllerState, TOPIC_FORCE_CONTROLLER_STATE, self._on_state, LATEST_QOS)
         self.create_timer(self._dt, self._tick)
 
     @property

@@ -6,8 +6,8 @@ import time
 
 from rclpy.node import Node
 
-from forceband_driver.ros_common import (DiagnosticsPublisher, ParameterError, ParameterSpec, declare_parameters,
-                                         positive, run_node)
+from forceband_driver.ros_common import (LATEST_QOS, DiagnosticsPublisher, ParameterError, ParameterSpec,
+                                         declare_parameters, positive, run_node)
 from forceband_msgs.msg import GripForce, GripperState
 from forceband_ur5.tipforce.sources import (PaxiniSource, SensorError, SerialLineSource, SimSource,
                                             grip_force)
@@ -52,7 +52,7 @@ class TipForceNode(Node):
         self._sim = source
         if source is None and p["backend"] == "sim":
             self._sim = SimSource(p["sim_object"], p["sensor_jaws"])
-            self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, 10)
+            self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, LATEST_QOS)
         self.published = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
