@@ -10,6 +10,7 @@ the GIL), which is what lets offline labeling use both cores.
 `StreamingEstimator` is the live core behind emg2force_node: EMG blocks and per-sample IMU go in, a
 ring buffer holds the latest 5-s window, and each inference returns forces for only the samples that
 arrived since the previous one, one block per EMG block with that block's stamp and sample index.
+`InferenceBudget` decides when the node may run it.
 """
 import collections
 import time
@@ -139,6 +140,33 @@ def predict_recording(model: ForceModel, x: np.ndarray, hop: int = None) -> np.n
     blender = OverlapBlender(model, hop)
     parts = blender.push(x) + blender.finish()
     return np.concatenate(parts, axis=1) if parts else np.zeros((len(FINGERS), 0), np.float32)
+
+
+class InferenceBudget:
+    """At most `rate_hz` inferences a second on average (a token bucket), in bursts of up to BURST.
+
+    A minimum interval between inferences would make a block that arrives early (upstream jitter
+    bunches EMG blocks) wait for the node's next timer tick, up to a whole period: that was most of the
+    live node's p99 latency (30 ms against a 10-ms p99 inference). The bucket runs it at once and
+    still bounds the CPU the node takes."""
+
+    BURST = 2.0
+
+    def __init__(self, rate_hz: float, clock=time.monotonic):
+        self.rate_hz = float(rate_hz)
+        self._clock = clock
+        self._tokens = self.BURST
+        self._refilled = clock()
+
+    def take(self) -> bool:
+        """True, and one inference spent, if the budget allows one now."""
+        now = self._clock()
+        self._tokens = min(self.BURST, self._tokens + (now - self._refilled) * self.rate_hz)
+        self._refilled = now
+        if self._tokens < 1.0 - 1e-3:  # a timer tick a hair early still counts as one period
+            return False
+        self._tokens = max(self._tokens - 1.0, 0.0)
+        return True
 
 
 @dataclass

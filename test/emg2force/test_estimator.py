@@ -5,7 +5,8 @@ from forceband_driver.schema import SAMPLE_RATE_HZ
 from forceband_emg2force import checkpoint
 from forceband_emg2force.checkpoint import CheckpointError
 from forceband_emg2force.data import prepare
-from forceband_emg2force.estimator import OverlapBlender, StreamingEstimator, blend_weights, predict_recording
+from forceband_emg2force.estimator import (InferenceBudget, OverlapBlender, StreamingEstimator, blend_weights,
+                                           predict_recording)
 
 
 @pytest.fixture(scope="module")
@@ -96,3 +97,24 @@ def test_a_stream_with_other_channels_is_refused(model, tiny_recordings):
     estimator = StreamingEstimator(model)
     with pytest.raises(CheckpointError, match="trained on 8 EMG channels"):
         estimator.add_emg(0, 0, SAMPLE_RATE_HZ, tuple(f"EVEN{i}" for i in range(1, 9)), np.zeros((10, 8)))
+
+
+def test_inference_budget_lets_a_bunched_block_through_and_bounds_the_mean_rate():
+    now = [0.0]
+    budget = InferenceBudget(50.0, clock=lambda: now[0])
+    assert budget.take() and budget.take(), "two blocks arriving together are both estimated at once"
+    assert not budget.take(), "a third has to wait"
+    now[0] += 0.0199999
+    assert budget.take(), "a timer tick a hair before the period still gets its inference"
+    assert not budget.take()
+
+    def blocks_estimated(count):
+        taken = 0
+        for _ in range(count):  # a block every 10 ms
+            now[0] += 0.01
+            taken += budget.take()
+        return taken
+
+    assert abs(blocks_estimated(1000) - 500) <= 2, "blocks at twice the budget: half of them wait"
+    budget.rate_hz = 100.0
+    assert abs(blocks_estimated(1000) - 1000) <= 2, "a new rate applies at once"

@@ -1,8 +1,8 @@
 """emg2force_node: live per-finger force from /forceband/emg + /forceband/imu -> /forceband/finger_forces.
 
 A thin shell around estimator.StreamingEstimator: parameters, topics and timers only. Inference runs
-on the latest 5-s window at most `rate_hz` times a second, right when an EMG block arrives if the last
-inference is at least one period old, otherwise at the next timer tick; each published FingerForces
+on the latest 5-s window at most `rate_hz` times a second on average (estimator.InferenceBudget), right
+when an EMG block arrives if the budget allows, otherwise at the next timer tick; each published FingerForces
 block carries the stamp and sample indices of the EMG block its samples came from. Latency (EMG block
 arrival -> its forces published), input gaps and a channel mismatch are reported on /diagnostics.
 """
@@ -47,7 +47,7 @@ class Emg2ForceNode(Node):
         import torch
 
         from forceband_emg2force import checkpoint
-        from forceband_emg2force.estimator import StreamingEstimator
+        from forceband_emg2force.estimator import InferenceBudget, StreamingEstimator
 
         torch.set_num_threads(threads)
         try:
@@ -57,7 +57,7 @@ class Emg2ForceNode(Node):
         self.estimator = StreamingEstimator(self.model)
         self._checkpoint_error = checkpoint.CheckpointError
         self._period = 1.0 / rate
-        self._last_inference = 0.0
+        self._budget = InferenceBudget(rate)
         self._last_emg_arrival = None
         self._refusal = ""
         self._malformed = 0
@@ -76,6 +76,7 @@ class Emg2ForceNode(Node):
 
     def _set_rate(self, rate_hz):
         self._period = 1.0 / rate_hz
+        self._budget.rate_hz = float(rate_hz)
         self._timer.timer_period_ns = int(self._period * 1e9)
 
     def _on_imu(self, message: Imu):
@@ -106,16 +107,15 @@ class Emg2ForceNode(Node):
             self.get_logger().warning(f"EMG input gap: {missing} samples missing before index "
                                       f"{message.first_sample_index}")
         self._last_emg_arrival = time.monotonic()
-        if time.monotonic() - self._last_inference >= self._period:
+        if self._budget.take():
             self._infer()
 
     def _on_timer(self):
-        if self.estimator.has_pending and time.monotonic() - self._last_inference >= 0.999 * self._period:
+        if self.estimator.has_pending and self._budget.take():
             self._infer()
 
     def _infer(self):
         started = time.monotonic()
-        self._last_inference = started
         blocks = self.estimator.estimate()
         self._inference_times.append(time.monotonic() - started)
         for block in blocks:
@@ -140,6 +140,7 @@ class Emg2ForceNode(Node):
                              f"EMG arrival -> forces published p50 {p50:.1f} ms, p99 {p99:.1f} ms",
                              {"p50_ms": f"{p50:.2f}", "p99_ms": f"{p99:.2f}",
                               "inference_p50_ms": f"{np.percentile(inference_ms, 50):.2f}",
+                              "inference_p99_ms": f"{np.percentile(inference_ms, 99):.2f}",
                               "published_blocks": self._published_blocks}))
         values = {"gap_events": self.estimator.gap_events, "gap_samples": self.estimator.gap_samples,
                   "dropped_samples": self.estimator.dropped_samples, "malformed_blocks": self._malformed,
