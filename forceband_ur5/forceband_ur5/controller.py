@@ -14,7 +14,9 @@ TRACKING   PD on the force error tracks the policy's force f: aperture rate = -k
            secant from the contact point, so the same bandwidth holds on a rigid bottle and a chips bag.
 RELEASE    g opens: the jaws open at full speed; back to OPEN when they are open.
 FAULT      the force stream went stale (or NaN): the jaws open at full speed and the policy is paused until
-           fresh force data arrives and the policy commands open.
+           the force is fresh again and the jaws are open (or the policy commands open). It then re-arms in
+           OPEN and resumes the policy; a policy still commanding close gets a new PRE_GRASP. Waiting for the
+           policy to command open instead would deadlock: a paused policy never sends a new command.
 
 Safety: the aperture rate is limited to `max_aperture_rate_mm_s`; the force target is clamped to
 `max_force_n - force_margin_n`; a measured force above `max_force_n` opens at the maximum rate whatever the
@@ -170,7 +172,7 @@ class ForceController:
                              f"fingertip force stale for {inp.time_s - inp.force_stamp_s:.3f} s "
                              f"(limit {cfg.stale_after_s} s): opening the gripper")
         if self.phase == Phase.FAULT:
-            if fresh and not closing:
+            if fresh and (not closing or inp.aperture_mm >= STROKE_MM - 1.0):
                 self.phase = Phase.OPEN
                 self._message = "force data fresh again: controller re-armed"
             else:

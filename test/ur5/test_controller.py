@@ -6,7 +6,7 @@ Stated performance (what these tests hold the controller to):
 * after a 5 -> 15 N step the force is within 1 N of the target 1 s later; along a 5 -> 15 N ramp over 2 s the
   error stays under 1.5 N once the first 0.3 s have passed;
 * with a 100 N target and max_force_n = 15 N the force never exceeds 15 N;
-* stale force data opens the gripper.
+* stale force data opens the gripper; fresh data with the jaws open re-arms it.
 Time here is simulated, so these bounds do not depend on the machine's load."""
 import math
 
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from forceband_ur5.controller import ControllerConfig, ControllerInput, ForceController, Phase
-from forceband_ur5.world.gripper import GripperModel
+from forceband_ur5.world.gripper import STROKE_MM, GripperModel
 from forceband_ur5.world.objects import OBJECTS
 
 RATE_HZ = 100.0
@@ -128,9 +128,27 @@ def test_opens_on_stale_force_data_and_rearms():
     assert bench.gripper.force_n == 0.0 and bench.gripper.aperture_mm > bench.obj.contact_width_mm
     bench.sensor_alive = True
     out = bench.step(0.0, 12.0)
-    assert out.phase == Phase.FAULT, "it stays open while the policy still commands close"
+    assert out.phase == Phase.PRE_GRASP and out.policy_paused, \
+        "fresh force with the jaws open re-arms, and the paused policy's close command gets a new pre-grasp"
+    for _ in range(int(3.0 * RATE_HZ)):
+        out = bench.step(0.0, 12.0)
+    assert out.phase == Phase.TRACKING and not out.policy_paused
+    assert bench.gripper.force_n == pytest.approx(12.0, abs=1.2), "and the squeeze resumes"
+
+
+def test_a_fault_waits_for_the_jaws_to_open_before_re_arming():
+    bench = Bench("mustard")
+    bench.pregrasp()
+    bench.sensor_alive = False
+    for _ in range(int(0.15 * RATE_HZ)):  # just past the 0.1-s staleness limit
+        out = bench.step(0.0, 12.0)
+    assert out.phase == Phase.FAULT and bench.gripper.aperture_mm < STROKE_MM - 1.0
+    bench.sensor_alive = True
+    out = bench.step(0.0, 12.0)
+    assert out.phase == Phase.FAULT and out.command.aperture_mm == STROKE_MM, \
+        "still opening: it does not re-close on the object it just let go"
     out = bench.step(1.0, 0.0)
-    assert out.phase == Phase.OPEN
+    assert out.phase == Phase.OPEN, "a policy commanding open re-arms it at once"
 
 
 def test_release_opens_to_the_policy_aperture():
