@@ -1,6 +1,6 @@
 emg2force_node:
   ros__parameters:
     model_path: ""              # calibrated user checkpoint (forceband calibrate --out); required
-    rate_hz: 50.0               # inferences per second on the latest 5-s window
+    rate_hz: 50.0               # at most this many inferences a second on average, on the latest 5-s window
     threads: 1                  # torch CPU threads for inference
     diagnostics_period_s: 1.0   # how often latency/gap status goes to /diagnostics
