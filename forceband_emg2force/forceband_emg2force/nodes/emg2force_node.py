@@ -34,7 +34,8 @@ class Emg2ForceNode(Node):
             ParameterSpec("model_path", "", "calibrated EMG2Force checkpoint (forceband calibrate --out)",
                           non_empty, "pass a checkpoint, e.g. --ros-args -p model_path:=user03.pt "
                           "(made by `forceband calibrate`)"),
-            ParameterSpec("rate_hz", 50.0, "most inferences a second (on average) on the latest window; changes apply at once",
+            ParameterSpec("rate_hz", 50.0,
+                          "most inferences a second (on average) on the latest window; changes apply at once",
                           lambda v: 0.0 < v <= MAX_RATE_HZ,
                           f"rate_hz must be in (0, {MAX_RATE_HZ:g}] Hz: at most one inference per EMG sample",
                           on_change=self._set_rate),
