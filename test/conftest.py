@@ -6,8 +6,6 @@ os.environ["ROS_DOMAIN_ID"] = str(10 + os.getpid() % 90)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import threading
-
 import pytest
 
 
@@ -19,11 +17,12 @@ class RosGraph:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
+        from forceband_driver.ros_common import BackgroundSpinner
+
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        self._spinner = BackgroundSpinner(self.executor)
         self._nodes = []
 
     def add(self, node):
@@ -47,12 +46,12 @@ class RosGraph:
         return predicate()
 
     def close(self):
+        self._spinner.stop()
         for node in self._nodes:
             self.executor.remove_node(node)
             node.destroy_node()
         self.executor.shutdown(timeout_sec=2.0)
         self.context.try_shutdown()
-        self._thread.join(timeout=2.0)
 
 
 @pytest.fixture

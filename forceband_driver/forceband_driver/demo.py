@@ -39,7 +39,7 @@ def run(args) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Imu
 
-    from forceband_driver.ros_common import STREAM_QOS
+    from forceband_driver.ros_common import STREAM_QOS, BackgroundSpinner
     from forceband_driver.schema import TOPIC_DIAGNOSTICS, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU
 
     workdir = pathlib.Path(tempfile.mkdtemp(prefix="forceband-demo-"))
@@ -50,6 +50,7 @@ def run(args) -> int:
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
+    spinner = BackgroundSpinner(executor)
     interactive = sys.stdout.isatty()
     if interactive:
         sys.stdout.write("\x1b[2J")
@@ -101,7 +102,6 @@ def run(args) -> int:
         node.create_subscription(FingerForces, TOPIC_FINGERTIP_FORCE, on_force, STREAM_QOS)
         node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, on_diagnostics, 50)
         executor.add_node(node)
-        threading.Thread(target=executor.spin, daemon=True).start()
 
         start = time.monotonic()
         next_plain = 0.0
@@ -135,6 +135,7 @@ def run(args) -> int:
                 process.kill()
                 process.wait()
             log.close()
+        spinner.stop()
         executor.shutdown(timeout_sec=2.0)
         context.try_shutdown()
         for emulator in emulators:

@@ -3,6 +3,7 @@ config lookup and the spin loop."""
 import dataclasses
 import pathlib
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from importlib import resources
 
@@ -31,6 +32,28 @@ LATEST_QOS = QoSProfile(
 )
 """Control inputs, where only the newest value counts: a deeper queue turns a busy executor into delay
 (50 queued GripForce messages at 250 Hz are 200 ms old, twice the force controller's staleness limit)."""
+
+class BackgroundSpinner:
+    """Spins `executor` in a daemon thread until stop(), for a process that owns several nodes and has
+    other work on its main thread (robot-sim, the demo dashboard, the test graph). The thread stops
+    between spins before the executor is shut down: executor.shutdown() under a spin in progress races
+    rclpy's wait-set teardown (robot-sim printed an AttributeError from _wait_for_ready_callbacks)."""
+
+    def __init__(self, executor, poll_s: float = 0.05):
+        self._executor = executor
+        self._poll_s = poll_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop.is_set() and self._executor.context.ok():
+            self._executor.spin_once(timeout_sec=self._poll_s)
+
+    def stop(self, timeout_s: float = 2.0):
+        self._stop.set()
+        self._thread.join(timeout=timeout_s)
+
 
 DIAGNOSTIC_LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
                      "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}

@@ -57,13 +57,13 @@ def _emulate_gripper(args) -> int:
 
 def _robot_sim(args) -> int:
     """The whole robot-side node graph in one process, on emulated hardware, driven by a scripted plan."""
-    import threading
     import time
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from forceband_driver.ros_common import BackgroundSpinner
     from forceband_driver.schema import TOPIC_FORCE_CONTROLLER_STATE
     from forceband_msgs.msg import ForceControllerState
     from forceband_ur5.nodes.arm_node import ArmNode
@@ -93,15 +93,7 @@ def _robot_sim(args) -> int:
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
-        stop = threading.Event()
-
-        def spin_until_stopped():
-            """executor.shutdown() from another thread races a spin in progress; stop it between spins."""
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.05)
-
-        thread = threading.Thread(target=spin_until_stopped, daemon=True)
-        thread.start()
+        spinner = BackgroundSpinner(executor)
         deadline = time.monotonic() + args.timeout
         try:
             while not player.done and time.monotonic() < deadline:
@@ -115,8 +107,7 @@ def _robot_sim(args) -> int:
         except KeyboardInterrupt:
             pass
         finally:
-            stop.set()
-            thread.join(timeout=2.0)
+            spinner.stop()
             for node in nodes:
                 node.destroy_node()
             executor.shutdown(timeout_sec=2.0)
