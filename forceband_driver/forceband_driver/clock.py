@@ -10,6 +10,7 @@ window and fits a line through those minima: every sample is then stamped at
 three devices on one time base to well within a sample period, whatever their read jitter.
 """
 import collections
+import time
 
 import numpy as np
 
@@ -128,3 +129,27 @@ class SampleIndexer:
         self._last_counter = counter
         self.next_index = index + 1
         return index
+
+
+class FixedRatePacer:
+    """Paces a loop on absolute deadlines one period apart, so its rate does not drift with the cost of
+    its body or the sleep's overshoot (a relative sleep would). A loop that has missed a whole tick
+    restarts its deadlines from now: a control or polling loop wants the next tick fresh, not a burst
+    of stale ones. `catch_up` instead runs the missed ticks back to back, for a simulation whose fixed
+    step must keep its simulated time equal to wall time."""
+
+    def __init__(self, period_s: float, catch_up: bool = False):
+        if not period_s > 0:
+            raise ValueError(f"pacer period must be > 0 s, got {period_s}")
+        self.period_s = float(period_s)
+        self.catch_up = catch_up
+        self.deadline = time.monotonic()
+
+    def wait(self) -> None:
+        """Sleep until the next deadline (not at all if it has passed)."""
+        self.deadline += self.period_s
+        delay = self.deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -self.period_s and not self.catch_up:
+            self.deadline = time.monotonic()

@@ -30,23 +30,19 @@ def controller_update_cost(iterations=20000):
 
 def bare_loop(rate_hz: float, seconds: float):
     """The controller core on absolute deadlines with no ROS: what the OS scheduler alone allows."""
+    from forceband_driver.clock import FixedRatePacer
     from forceband_ur5.controller import ControllerInput, ForceController
 
     controller = ForceController()
     period = 1.0 / rate_hz
     stamps = []
-    next_tick = time.monotonic()
-    end = next_tick + seconds
-    while next_tick < end:
+    pacer = FixedRatePacer(period)
+    end = pacer.deadline + seconds
+    while pacer.deadline < end:
         now = time.monotonic()
         stamps.append(now)
         controller.update(ControllerInput(now, 0.0, 10.0, 5.0, now, 50.0))
-        next_tick += period
-        delay = next_tick - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            next_tick = time.monotonic()
+        pacer.wait()
     return _loop_figures(rate_hz, np.asarray(stamps))
 
 

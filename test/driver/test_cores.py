@@ -1,9 +1,11 @@
 """ROS-free cores: orientation fusion, FSR calibration (both directions, bad files), the clock
 estimator and the dashboard."""
+import time
+
 import numpy as np
 import pytest
 
-from forceband_driver.clock import SampleClock
+from forceband_driver.clock import FixedRatePacer, SampleClock
 from forceband_driver.dashboard import Dashboard
 from forceband_driver.fsr.calibration import FsrCalibration
 from forceband_driver.imu.fusion import OrientationFilter, quaternion_to_euler_deg
@@ -63,6 +65,30 @@ def test_sample_clock_follows_the_lower_envelope_and_drift():
     probe = 250 * 20
     assert abs(clock.stamp_ns(probe) - (start_ns + probe * 4_000_000 * (1 + drift))) < 1_000_000
     assert clock.drift_ppm == pytest.approx(50.0, abs=20.0)
+
+
+def test_fixed_rate_pacer_keeps_its_grid_and_restarts_after_a_stall():
+    period = 0.05
+    pacer = FixedRatePacer(period)
+    start = pacer.deadline
+    for _ in range(3):
+        pacer.wait()
+    assert time.monotonic() >= start + 3 * period
+    assert pacer.deadline == pytest.approx(start + 3 * period)    # absolute deadlines: overshoot does not add up
+
+    time.sleep(3.5 * period)                                        # a stalled loop body
+    stall_end = time.monotonic()
+    pacer.wait()
+    assert pacer.deadline >= stall_end                              # restarted from now: no burst of missed ticks
+
+    catching_up = FixedRatePacer(period, catch_up=True)
+    start = catching_up.deadline
+    time.sleep(3.5 * period)
+    for _ in range(3):
+        catching_up.wait()
+    assert catching_up.deadline == pytest.approx(start + 3 * period)  # the missed ticks are run, not dropped
+    with pytest.raises(ValueError, match="period"):
+        FixedRatePacer(0.0)
 
 
 def test_dashboard_shows_rms_orientation_forces_and_losses():

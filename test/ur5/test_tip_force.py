@@ -74,34 +74,71 @@ def test_rate_below_200_hz_is_rejected(ros_graph):
         TipForceNode(context=ros_graph.context, parameter_overrides=[Parameter("rate_hz", value=50.0)])
 
 
-@pytest.fixture
-def line_device():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    stop = threading.Event()
-    lines = [b"1.0 1.0 2.0 0.5\n"]
+class LineDevice:
+    """A microcontroller on a pseudo-terminal printing `line` every 2 ms; unplug() closes its side."""
 
-    def write():
-        while not stop.is_set():
-            os.write(master, lines[0])
+    def __init__(self):
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self.line = b"1.0 1.0 2.0 0.5\n"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._write, daemon=True)
+        self._thread.start()
+
+    def _write(self):
+        while not self._stop.is_set():
+            os.write(self._master, self.line)
             time.sleep(0.002)
 
-    thread = threading.Thread(target=write, daemon=True)
-    thread.start()
-    yield os.ttyname(slave), lines
-    stop.set()
-    thread.join(timeout=1.0)
-    os.close(master)
-    os.close(slave)
+    def unplug(self):
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(timeout=1.0)
+            os.close(self._master)
+
+    def close(self):
+        self.unplug()
+        os.close(self._slave)
+
+
+@pytest.fixture
+def line_device():
+    device = LineDevice()
+    yield device
+    device.close()
 
 
 def test_serial_fallback_over_a_pty(ros_graph, line_device):
-    port, _ = line_device
     ros_graph.add(TipForceNode(context=ros_graph.context, parameter_overrides=[
-        Parameter("backend", value="serial"), Parameter("ports", value=[port]), Parameter("baudrate", value=115200)]))
+        Parameter("backend", value="serial"), Parameter("ports", value=[line_device.port]), Parameter("baudrate", value=115200)]))
     _, received = _listen(ros_graph)
     assert ros_graph.wait_for(lambda: len(received) > 10, 10.0)
     assert received[-1].grip_force_n == pytest.approx(2.25)
+
+
+def test_serial_fallback_unplugged_mid_stream_is_reported_and_retried(ros_graph, line_device):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from forceband_driver.schema import TOPIC_DIAGNOSTICS
+
+    node = ros_graph.add(TipForceNode(context=ros_graph.context, parameter_overrides=[
+        Parameter("backend", value="serial"), Parameter("ports", value=[line_device.port]),
+        Parameter("reconnect_period_s", value=0.1)]))
+    probe, received = _listen(ros_graph)
+    diagnostics = []
+    probe.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, diagnostics.append, 50)
+    assert ros_graph.wait_for(lambda: len(received) > 10, 10.0)
+    line_device.unplug()
+
+    def reported():
+        return [s.message for d in diagnostics for s in d.status
+                if s.level == s.ERROR and line_device.port in s.message]
+
+    assert ros_graph.wait_for(lambda: reported(), 10.0), "an unplugged sensor is reported on /diagnostics"
+    assert "retrying" in reported()[0]
+    time.sleep(0.3)
+    assert node._thread.is_alive(), "the read loop survives the unplug and keeps retrying"
 
 
 def _errors(source, reads=200):
@@ -117,11 +154,10 @@ def _errors(source, reads=200):
 
 
 def test_serial_fallback_rejects_garbage_lines(line_device):
-    port, lines = line_device
-    source = SerialLineSource(port, 4)
-    lines[0] = b"\xff\xfeHELLO\n"
+    source = SerialLineSource(line_device.port, 4)
+    line_device.line = b"\xff\xfeHELLO\n"
     assert any("expected 4 numbers in newtons" in m for m in _errors(source))
-    lines[0] = b"1 2 3\n"
+    line_device.line = b"1 2 3\n"
     assert any("has 3 values, expected 4" in m for m in _errors(source))
     source.close()
 

@@ -2,11 +2,11 @@
 EndEffectorAction (g, f), GripForce, GripperState. Outputs: GripperCommand and ForceControllerState, whose
 policy_paused field is the pause/resume handshake with the policy."""
 import threading
-import time
 from dataclasses import fields
 
 from rclpy.node import Node
 
+from forceband_driver.clock import FixedRatePacer
 from forceband_driver.ros_common import (LATEST_QOS, ParameterError, ParameterSpec, declare_parameters, positive,
                                          run_node)
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
@@ -56,15 +56,10 @@ class ForceControllerNode(Node):
     def _loop(self) -> None:
         """The control loop runs in its own thread on absolute deadlines: an rclpy timer shares the
         executor with every subscription callback and jitters far more at 500 Hz."""
-        next_tick = time.monotonic()
+        pacer = FixedRatePacer(self._period)
         while not self._stop.is_set():
             self._tick()
-            next_tick += self._period
-            delay = next_tick - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_tick = time.monotonic()
+            pacer.wait()
 
     def destroy_node(self):
         self._stop.set()

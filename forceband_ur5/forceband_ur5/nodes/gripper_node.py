@@ -2,10 +2,10 @@
 GripperState at poll_rate_hz; a lost or garbled link is reported in GripperState.fault and /diagnostics and
 retried every reconnect_period_s."""
 import threading
-import time
 
 from rclpy.node import Node
 
+from forceband_driver.clock import FixedRatePacer
 from forceband_driver.ros_common import (LATEST_QOS, DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
                                          non_negative, positive, run_node)
 from forceband_msgs.msg import GripperCommand as GripperCommandMsg
@@ -100,15 +100,14 @@ class GripperNode(Node):
                 self._fault = ""
                 self._report("ok", "connected and activated")
                 self.get_logger().info("gripper connected and activated")
-                next_tick = time.monotonic()
+                pacer = FixedRatePacer(period)
                 while not self._stop.is_set():
                     with self._lock:
                         command, self._pending = self._pending, None
                     if command is not None:
                         gripper.command(command)
                     self._publish(gripper.read())
-                    next_tick += period
-                    time.sleep(max(0.0, next_tick - time.monotonic()))
+                    pacer.wait()
             except GripperLinkError as error:
                 transport.close()
                 self._fault = f"{error}; retrying every {self._params['reconnect_period_s']} s"

@@ -2,10 +2,10 @@
 read time and publishes GripForce (per-sensor forces + grip force). Backends: paxini (paxini-sdk), serial
 (generic line protocol), sim (Table-2 object at the gripper's aperture)."""
 import threading
-import time
 
 from rclpy.node import Node
 
+from forceband_driver.clock import FixedRatePacer
 from forceband_driver.ros_common import (LATEST_QOS, DiagnosticsPublisher, ParameterError, ParameterSpec,
                                          declare_parameters, positive, run_node)
 from forceband_msgs.msg import GripForce, GripperState
@@ -77,7 +77,7 @@ class TipForceNode(Node):
             source = None
             try:
                 source = self._open()
-                next_tick = time.monotonic()
+                pacer = FixedRatePacer(period)
                 while not self._stop.is_set():
                     forces = source.read()
                     msg = GripForce(sensor_forces_n=[float(f) for f in forces],
@@ -85,12 +85,7 @@ class TipForceNode(Node):
                     msg.header.stamp = self.get_clock().now().to_msg()
                     self._publisher.publish(msg)
                     self.published += 1
-                    next_tick += period
-                    delay = next_tick - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    else:
-                        next_tick = time.monotonic()
+                    pacer.wait()
             except SensorError as error:
                 message = f"{error}; retrying every {p['reconnect_period_s']} s"
                 self.get_logger().error(message, throttle_duration_sec=5.0)

@@ -5,6 +5,7 @@ import socket
 import threading
 import time
 
+from forceband_driver.clock import FixedRatePacer
 from forceband_ur5.robotiq.registers import (REGISTER_MAX, STATUS_ACTIVATING, STATUS_ACTIVE, STATUS_RESET,
                                              PositionCalibration, force_limit_n, speed_mm_s)
 from forceband_ur5.world.gripper import GripperCommand, GripperModel
@@ -55,7 +56,7 @@ class EmulatedGripper:
 
     def _physics_loop(self) -> None:
         dt = 1.0 / PHYSICS_RATE_HZ
-        next_tick = time.monotonic()
+        pacer = FixedRatePacer(dt, catch_up=True)
         while not self._stop.is_set():
             with self.lock:
                 regs = self.registers
@@ -64,8 +65,7 @@ class EmulatedGripper:
                 self.model.step(dt, self._object_force if self._object else None)
                 regs["POS"] = self.calibration.count(self.model.aperture_mm)
                 regs["OBJ"] = self.model.object_status
-            next_tick += dt
-            time.sleep(max(0.0, next_tick - time.monotonic()))
+            pacer.wait()
 
     def apply(self, assignments: dict) -> None:
         """Write requests (ACT, GTO, POS, SPE, FOR); call with the lock held."""

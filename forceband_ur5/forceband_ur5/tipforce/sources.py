@@ -74,13 +74,17 @@ class SerialLineSource:
 
         self._port = port
         self._count = sensor_count
+        self._link_errors = (serial.SerialException, OSError)
         try:
             self._serial = serial.Serial(port, baudrate, timeout=timeout_s)
-        except (serial.SerialException, OSError) as error:
+        except self._link_errors as error:
             raise SensorError(f"cannot open {port} ({error}); check the port name and permissions") from error
 
     def read(self) -> list:
-        line = self._serial.readline()
+        try:
+            line = self._serial.readline()
+        except self._link_errors as error:
+            raise SensorError(f"lost {self._port} ({error}); is the sensor unplugged?") from error
         if not line:
             raise SensorError(f"no line from {self._port} within the timeout; is the sensor streaming?")
         fields = line.decode("ascii", errors="replace").replace(",", " ").split()
