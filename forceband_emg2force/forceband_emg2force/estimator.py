@@ -208,6 +208,8 @@ class StreamingEstimator:
         self.gap_samples = 0
         self.gap_events = 0
         self.dropped_samples = 0
+        self.non_finite_emg_blocks = 0
+        self.non_finite_imu_samples = 0
 
     def reset_stream(self):
         self._ring[:] = 0.0
@@ -222,12 +224,17 @@ class StreamingEstimator:
         return self._filled >= self.window
 
     def add_imu(self, stamp_ns: int, values: np.ndarray):
-        """One IMU sample: accel 3, gyro 3, orientation wxyz 4 (IMU_CHANNELS order)."""
+        """One IMU sample: accel 3, gyro 3, orientation wxyz 4 (IMU_CHANNELS order). A non-finite one is
+        counted and skipped: the EMG samples around it hold the IMU sample before."""
+        values = np.asarray(values, np.float32)
+        if not np.all(np.isfinite(values)):
+            self.non_finite_imu_samples += 1
+            return
         if self._imu_stamps and stamp_ns < self._imu_stamps[-1]:
             self._imu_stamps.clear()
             self._imu_values.clear()
         self._imu_stamps.append(int(stamp_ns))
-        self._imu_values.append(np.asarray(values, np.float32))
+        self._imu_values.append(values)
 
     def _imu_for(self, sample_stamps_ns: np.ndarray) -> np.ndarray:
         """(10, n) IMU held from the latest sample at or before each EMG sample time."""
@@ -241,9 +248,14 @@ class StreamingEstimator:
                 samples: np.ndarray) -> int:
         """One EMG block (n, C) microvolts. Returns the number of samples missing before it (0 if none).
         A missing stretch shorter than a window is zero-filled so later samples keep their place; a
-        longer one, or an index that goes backwards (driver restart), starts a fresh stream."""
+        longer one, or an index that goes backwards (driver restart), starts a fresh stream. A block with a
+        NaN or infinite sample is counted and dropped whole, so it reads as a gap: one bad value must
+        not poison the filter state and with it every later estimate."""
         self.model.check_channels(channel_names)
         samples = np.asarray(samples, np.float32)
+        if not np.all(np.isfinite(samples)):
+            self.non_finite_emg_blocks += 1
+            return 0
         count = samples.shape[0]
         missing = 0
         if self._expected_index is not None and first_sample_index != self._expected_index:

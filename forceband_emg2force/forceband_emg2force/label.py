@@ -4,7 +4,8 @@ fingertip sensors.
 The input bag is only read, and its messages are never re-serialised: its storage files are copied
 byte for byte (in a background thread, while the labels are computed). Beside each /forceband/emg
 block goes one /forceband/finger_forces block with the same header stamp, first_sample_index and
-sample count (and the EMG message's log time): every EMG sample gets an estimate. For a bag of one
+sample count (and the EMG message's log time): every EMG sample gets an estimate (but those of a
+block with a NaN or infinite sample, which is left out as a gap and counted in the summary). For a bag of one
 indexed MCAP file (what the recorder and the simulator write) the labels are appended to the copy as
 chunks of their own after the original data section (forceband_bags.mcap_append), so the labeled
 bag is still one file that iterates in log-time order. Other bags (sqlite3, split or unindexed MCAP,
@@ -113,6 +114,16 @@ class EmgBlocks:
     def same_stream(self, other) -> bool:
         return self.sample_rate == other.sample_rate and self.channel_names == other.channel_names
 
+    def finite(self):
+        """(the blocks whose samples are all finite, how many blocks were not)."""
+        starts = np.cumsum(self.counts) - self.counts
+        good = np.logical_and.reduceat(np.isfinite(self.samples).all(axis=1), starts)
+        if good.all():
+            return self, 0
+        rows = np.repeat(good, self.counts)
+        return EmgBlocks(self.log_times[good], self.stamps[good], self.firsts[good], self.counts[good],
+                         self.samples[rows], self.sample_rate, self.channel_names), int((~good).sum())
+
 
 @dataclass
 class LabeledBlocks:
@@ -174,6 +185,8 @@ class StreamLabeler:
         self.blocks = 0
         self.samples = 0
         self.gaps = 0
+        self.non_finite_emg_blocks = 0
+        self.non_finite_imu_samples = 0
 
     def _start_stream(self):
         from forceband_emg2force.preprocessing import StreamState
@@ -184,10 +197,19 @@ class StreamLabeler:
         self._last_raw = None
 
     def add(self, imu_stamps: np.ndarray, imu_values: np.ndarray, emg) -> list:
-        """One batch: the IMU samples and EMG blocks (EmgBlocks or None) logged in the same stretch."""
+        """One batch: the IMU samples and EMG blocks (EmgBlocks or None) logged in the same stretch.
+        Non-finite input is counted and left out: an IMU sample as if it had not arrived, an EMG block
+        whole, so it reads as a gap and gets no labels (as in the live estimator)."""
+        finite_imu = np.isfinite(imu_values).all(axis=1)
+        if not finite_imu.all():
+            self.non_finite_imu_samples += int((~finite_imu).sum())
+            imu_stamps, imu_values = imu_stamps[finite_imu], imu_values[finite_imu]
         self.imu.add(imu_stamps, imu_values)
         if emg is not None and len(emg):
             self.model.check_channels(emg.channel_names)
+            emg, dropped = emg.finite()
+            self.non_finite_emg_blocks += dropped
+        if emg is not None and len(emg):
             if self._waiting is not None and not self._waiting.same_stream(emg):
                 self._ready.append(self._waiting)
                 self._waiting = None
@@ -588,7 +610,9 @@ def label_bag(in_bag, out_bag, model: ForceModel, hop: int = None, progress: boo
             raise
         copier.result()
         summary = {"model_kind": model.kind, "channels": list(model.channel_names), "blocks": labeler.blocks,
-                   "samples": labeler.samples, "gaps": labeler.gaps, "source": str(in_bag),
+                   "samples": labeler.samples, "gaps": labeler.gaps,
+                   "non_finite_emg_blocks": labeler.non_finite_emg_blocks,
+                   "non_finite_imu_samples": labeler.non_finite_imu_samples, "source": str(in_bag),
                    "history": model.history}
         merged = writer.close(lambda added: _merged_metadata(original, added, json.dumps(summary, sort_keys=True)))
         (staging / "metadata.yaml").write_text(yaml.safe_dump(merged, sort_keys=False, default_flow_style=False))

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -55,14 +57,15 @@ def test_streamed_blending_equals_one_pass(model, prepared, hop, batch_windows):
     np.testing.assert_allclose(np.concatenate(parts, axis=1), one_pass, atol=1e-5)
 
 
-def _feed(estimator, recording, start, stop, block=25, skip=()):
+def _feed(estimator, recording, start, stop, block=25, skip=(), skip_imu=()):
     period_ns = int(1e9 / SAMPLE_RATE_HZ)
     sent = []
     for first in range(start, stop, block):
         if first in skip:
             continue
         for i in range(first, first + block):
-            estimator.add_imu(i * period_ns, recording.imu[:, i])
+            if i not in skip_imu:
+                estimator.add_imu(i * period_ns, recording.imu[:, i])
         estimator.add_emg(first, first * period_ns, SAMPLE_RATE_HZ, recording.channel_names,
                           recording.emg[:, first:first + block].T)
         sent.append(first)
@@ -91,6 +94,27 @@ def test_gaps_are_counted_and_later_samples_keep_their_place(model, tiny_recordi
     assert estimator.gap_events == 1 and estimator.gap_samples == 50
     assert [b.first_sample_index for b in blocks] == sent
     assert all(b.forces.shape == (25, 5) for b in blocks)
+
+
+def test_non_finite_input_is_dropped_as_if_it_never_arrived(model, tiny_recordings):
+    """One NaN must not poison the filter state: its EMG block is dropped whole and its IMU sample
+    skipped, and every later estimate equals that of a stream that simply lost them."""
+    recording = tiny_recordings[0]
+    emg, imu = recording.emg.copy(), recording.imu.copy()
+    emg[3, 110] = np.nan
+    imu[7, 210] = np.inf
+    broken = StreamingEstimator(model)
+    _feed(broken, dataclasses.replace(recording, emg=emg, imu=imu), 0, 1500)
+    lossy = StreamingEstimator(model)
+    sent = _feed(lossy, recording, 0, 1500, skip=(100,), skip_imu=(210,))
+    got, expected = broken.estimate(), lossy.estimate()
+    assert broken.non_finite_emg_blocks == 1 and broken.non_finite_imu_samples == 1
+    assert broken.gap_events == 1 and broken.gap_samples == 25
+    assert [b.first_sample_index for b in got] == [b.first_sample_index for b in expected]
+    assert got[-1].first_sample_index == sent[-1]
+    np.testing.assert_allclose(np.concatenate([b.forces for b in got]),
+                               np.concatenate([b.forces for b in expected]), atol=1e-6)
+    assert np.all(np.isfinite(got[-1].forces))
 
 
 def test_a_stream_with_other_channels_is_refused(model, tiny_recordings):

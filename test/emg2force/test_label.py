@@ -235,13 +235,36 @@ def test_a_compressed_bag_is_labeled_in_its_own_compression(session_bag, tiny_ch
     assert all(np.isfinite(f[3]).all() for f in forces)
 
 
-def test_a_labeling_that_fails_midway_leaves_nothing(session_bag, tiny_checkpoint, tmp_path):
-    broken = _rewritten(session_bag, tmp_path / "broken", corrupt=(200,))
-    before = _digest(broken)
-    with pytest.raises(ValueError, match="NaN"):
-        label_bag(broken, tmp_path / "out", checkpoint.load(tiny_checkpoint), progress=False)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken"]
-    assert _digest(broken) == before
+def test_a_labeling_that_fails_leaves_nothing(session_bag, tiny_checkpoint, tmp_path):
+    """The model fails (out of memory) while the input is being copied and read: no OUT_BAG, no staging
+    directory, the input untouched."""
+    before = _digest(session_bag)
+    model = checkpoint.load(tiny_checkpoint)
+
+    def out_of_memory(windows, *args, **kwargs):
+        raise MemoryError("out of memory")
+
+    model.predict = out_of_memory
+    with pytest.raises(MemoryError):
+        label_bag(session_bag, tmp_path / "out", model, progress=False)
+    assert not list(tmp_path.iterdir()), "no OUT_BAG and no staging directory left"
+    assert _digest(session_bag) == before
+
+
+def test_a_block_with_nan_is_left_out_as_a_gap(session_bag, tiny_checkpoint, tmp_path):
+    """A NaN in one EMG block must not poison the filter state for the rest of the session: the block is
+    counted and labeled exactly as if it had been lost in transit."""
+    model = checkpoint.load(tiny_checkpoint)
+    broken = _rewritten(session_bag, tmp_path / "broken", corrupt=(150,))
+    summary = label_bag(broken, tmp_path / "broken_labeled", model, progress=False)
+    lossy = _rewritten(session_bag, tmp_path / "lossy", drop=(150,))
+    label_bag(lossy, tmp_path / "lossy_labeled", model, progress=False)
+    assert summary["non_finite_emg_blocks"] == 1 and summary["gaps"] == 1
+    forces = _blocks(tmp_path / "broken_labeled", TOPIC_FINGER_FORCES_ESTIMATED, FINGER_FORCES_TYPE)
+    expected = _blocks(tmp_path / "lossy_labeled", TOPIC_FINGER_FORCES_ESTIMATED, FINGER_FORCES_TYPE)
+    assert [f[:2] for f in forces] == [e[:2] for e in expected]
+    np.testing.assert_allclose(np.concatenate([f[3] for f in forces]), np.concatenate([e[3] for e in expected]),
+                               atol=1e-6)
 
 
 KILLED_MIDWAY = """

@@ -1,4 +1,6 @@
 """emg2force_node on real topics: a test node publishes EmgSamples and Imu, FingerForces come back."""
+import dataclasses
+
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -77,6 +79,23 @@ def test_forces_come_back_stamped_like_the_emg_blocks(ros_graph, tiny_checkpoint
         assert message.num_samples == BLOCK and np.all(forces >= 0) and message.sample_rate == SAMPLE_RATE_HZ
     assert ros_graph.wait_for(lambda: any(s.name.endswith("latency") for d in diagnostics for s in d.status),
                               timeout_s=10)
+
+
+def test_a_nan_block_is_dropped_and_reported_and_the_stream_goes_on(ros_graph, tiny_checkpoint, tiny_recordings):
+    _start(ros_graph, tiny_checkpoint)
+    emg, imu, received, diagnostics = _wiring(ros_graph)
+    assert ros_graph.wait_for(lambda: emg.get_subscription_count() > 0 and imu.get_subscription_count() > 0)
+    recording = tiny_recordings[0]
+    broken = recording.emg.copy()
+    broken[0, 3 * BLOCK + 5] = np.nan
+    sent = _publish_blocks(emg, imu, dataclasses.replace(recording, emg=broken), blocks=12)
+    assert ros_graph.wait_for(lambda: sum(m.num_samples for m in received) >= 11 * BLOCK, timeout_s=30)
+    assert [m.first_sample_index for m in received] == [first for first, _ in sent if first != 3 * BLOCK]
+    assert all(np.all(np.isfinite(m.force)) for m in received)
+
+    def reported():
+        return any("non-finite input dropped: 1 EMG blocks" in s.message for d in diagnostics for s in d.status)
+    assert ros_graph.wait_for(reported, timeout_s=10)
 
 
 def test_a_stream_with_other_channels_is_refused_with_a_clear_error(ros_graph, tiny_checkpoint, tiny_recordings):

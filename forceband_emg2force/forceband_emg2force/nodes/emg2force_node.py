@@ -143,16 +143,20 @@ class Emg2ForceNode(Node):
                               "inference_p50_ms": f"{np.percentile(inference_ms, 50):.2f}",
                               "inference_p99_ms": f"{np.percentile(inference_ms, 99):.2f}",
                               "published_blocks": self._published_blocks}))
-        values = {"gap_events": self.estimator.gap_events, "gap_samples": self.estimator.gap_samples,
-                  "dropped_samples": self.estimator.dropped_samples, "malformed_blocks": self._malformed,
-                  "warmed_up": self.estimator.warmed_up}
+        estimator = self.estimator
+        values = {"gap_events": estimator.gap_events, "gap_samples": estimator.gap_samples,
+                  "dropped_samples": estimator.dropped_samples, "malformed_blocks": self._malformed,
+                  "non_finite_emg_blocks": estimator.non_finite_emg_blocks,
+                  "non_finite_imu_samples": estimator.non_finite_imu_samples, "warmed_up": estimator.warmed_up}
         if self._refusal:
             statuses.append(("input", "error", self._refusal, values))
         elif self._last_emg_arrival is None or time.monotonic() - self._last_emg_arrival > 1.0:
             statuses.append(("input", "stale", f"no EMG on {TOPIC_EMG} for over 1 s", values))
-        elif self.estimator.gap_events:
-            statuses.append(("input", "warn", f"{self.estimator.gap_samples} EMG samples missing in "
-                             f"{self.estimator.gap_events} gaps", values))
+        elif estimator.gap_events or estimator.non_finite_emg_blocks or estimator.non_finite_imu_samples:
+            statuses.append(("input", "warn", f"{estimator.gap_samples} EMG samples missing in "
+                             f"{estimator.gap_events} gaps; non-finite input dropped: "
+                             f"{estimator.non_finite_emg_blocks} EMG blocks, "
+                             f"{estimator.non_finite_imu_samples} IMU samples", values))
         else:
             statuses.append(("input", "ok", "EMG and IMU streaming", values))
         self._diagnostics.publish(statuses)
