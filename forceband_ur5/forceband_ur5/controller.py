@@ -26,7 +26,7 @@ deflection F / servo stiffness) by more than `max_lead_mm`.
 """
 import enum
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from forceband_ur5.world.gripper import (FORCE_RANGE_N, SERVO_STIFFNESS_N_PER_MM, SPEED_RANGE_MM_S, STROKE_MM,
                                          GripperCommand)
@@ -122,6 +122,7 @@ class ForceController:
         self._settled_since = None
         self._stiffness = config.initial_stiffness_n_per_mm
         self._message = ""
+        self._policy_aperture = 1.0
 
     @property
     def _force_limit_n(self) -> float:
@@ -153,7 +154,13 @@ class ForceController:
             self._aperture_cmd = min(max(proposed, 0.0), STROKE_MM)
 
     def update(self, inp: ControllerInput) -> ControllerOutput:
+        """One control step. A non-finite g (a diverged policy) holds the last finite one (open before
+        any), so it neither drops a held object nor starts a grasp."""
         cfg = self.config
+        if math.isfinite(inp.aperture_command):
+            self._policy_aperture = inp.aperture_command
+        else:
+            inp = replace(inp, aperture_command=self._policy_aperture)
         dt = 0.0 if self._last_time is None else max(inp.time_s - self._last_time, 0.0)
         self._last_time = inp.time_s
         closing = inp.aperture_command < CLOSE_THRESHOLD

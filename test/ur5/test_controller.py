@@ -114,6 +114,20 @@ def test_non_finite_target_holds_the_pregrasp_force():
     assert bench.gripper.force_n == pytest.approx(5.0, abs=0.6)
 
 
+def test_a_non_finite_aperture_command_holds_the_last_one():
+    bench = Bench("ketchup")
+    for _ in range(20):
+        out = bench.step(math.nan, 12.0)
+    assert out.phase == Phase.OPEN and out.command.aperture_mm == STROKE_MM, "NaN before any g: stays open"
+    bench.pregrasp()
+    for _ in range(50):
+        bench.step(0.0, 12.0)
+    for _ in range(100):
+        out = bench.step(math.nan, 12.0)
+    assert out.phase == Phase.TRACKING, "a NaN g mid-grasp must not release the object"
+    assert bench.gripper.force_n == pytest.approx(12.0, abs=1.0)
+
+
 def test_opens_on_stale_force_data_and_rearms():
     bench = Bench("mustard")
     bench.pregrasp()

@@ -42,6 +42,18 @@ def test_closes_on_an_object_and_reports_contact(ros_graph):
         assert state.fault == ""
 
 
+def test_a_non_finite_command_is_ignored_and_the_next_one_obeyed(ros_graph):
+    with UrcapEmulator() as emulator:
+        node, states, commands = _start(ros_graph, emulator.port)
+        assert ros_graph.wait_for(lambda: states and states[-1].activated, 10.0)
+        _close(commands, float("nan"))
+        count = len(states)
+        assert ros_graph.wait_for(lambda: len(states) > count + 20, 10.0), "the device loop keeps polling"
+        assert states[-1].aperture_mm == pytest.approx(85.0, abs=0.5) and states[-1].fault == ""
+        assert node._thread.is_alive()
+        assert ros_graph.wait_for(lambda: (_close(commands, 42.5), abs(states[-1].aperture_mm - 42.5) < 0.5)[1], 10.0)
+
+
 def test_calibration_maps_counts_to_millimetres(ros_graph):
     with UrcapEmulator() as emulator:
         _, states, commands = _start(ros_graph, emulator.port, open_count=0, open_mm=85.0, closed_count=255,

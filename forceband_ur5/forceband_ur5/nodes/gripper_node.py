@@ -70,8 +70,12 @@ class GripperNode(Node):
         return ModbusRtuTransport(p["serial_port"], p["modbus_slave_id"], p["timeout_s"])
 
     def _on_command(self, msg: GripperCommandMsg) -> None:
+        command = GripperCommand(msg.aperture_mm, msg.speed_mm_s, msg.force_limit_n)
+        if not command.finite:
+            self.get_logger().warning(f"ignoring a non-finite gripper command {command}", throttle_duration_sec=5.0)
+            return
         with self._lock:
-            self._pending = GripperCommand(msg.aperture_mm, msg.speed_mm_s, msg.force_limit_n)
+            self._pending = command
 
     def _publish(self, reading=None) -> None:
         msg = GripperState()

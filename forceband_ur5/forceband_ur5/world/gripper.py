@@ -14,6 +14,7 @@ Model
   move (at most at the commanded speed) towards the aperture where the object's force F_obj(a) equals
   F_drive; that equilibrium is found by bisection since F_obj - F_drive is monotonic in a.
 """
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -32,6 +33,10 @@ class GripperCommand:
     aperture_mm: float
     speed_mm_s: float
     force_limit_n: float
+
+    @property
+    def finite(self) -> bool:
+        return all(math.isfinite(v) for v in (self.aperture_mm, self.speed_mm_s, self.force_limit_n))
 
     def clipped(self) -> "GripperCommand":
         return GripperCommand(
