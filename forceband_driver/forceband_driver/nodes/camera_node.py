@@ -3,12 +3,12 @@ camera, a video file or the synthetic subject, stamped on the host clock when th
 Capture runs in a thread (never in a timer), so a slow camera cannot stall the executor.
 Parameters: config/camera_node.yaml."""
 import threading
-import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage
 
 from forceband_driver.camera import CameraError, encode_jpeg, open_source
+from forceband_driver.clock import FixedRatePacer
 from forceband_driver.ros_common import (STREAM_QOS, DiagnosticsPublisher, ParameterSpec, declare_parameters, non_empty,
                                          non_negative, run_node)
 from forceband_driver.schema import FRAME_CAMERA, TOPIC_CAMERA
@@ -50,13 +50,10 @@ class CameraNode(Node):
         self.create_timer(2.0, self._report)
 
     def _capture_loop(self):
-        next_due = time.monotonic()
+        pacer = None if self._source.paced_by_device else FixedRatePacer(self._period_s)
         while not self._stop.is_set():
-            if not self._source.paced_by_device:
-                delay = next_due - time.monotonic()
-                if delay > 0 and self._stop.wait(delay):
-                    return
-                next_due = max(next_due + self._period_s, time.monotonic() - self._period_s)
+            if pacer is not None:
+                pacer.wait()
             try:
                 rgb = self._source.read()
             except CameraError as error:
