@@ -36,8 +36,9 @@ from forceband_emg2force.variants import VARIANT_KEYS, variants
 
 @dataclass
 class AblationConfig:
-    steps: int = 1200
-    calibration_steps: int = 300
+    steps: int = None
+    """Pre-training steps per variant; None = the training config's (TrainConfig, train_default.yaml)."""
+    calibration_steps: int = CalibrationConfig.steps
     held_out_users: int = 2
     seed: int = 0
     threads: int = 2
@@ -94,6 +95,9 @@ def run_ablation(recordings, out_dir, config: AblationConfig = AblationConfig(),
                  train_config: TrainConfig = None, log=print) -> dict:
     out_dir = pathlib.Path(out_dir)
     model_config = model_config or ModelConfig()
+    train_config = train_config or TrainConfig()
+    if config.steps is None:
+        config = replace(config, steps=train_config.steps)
     if config.splits == 1:
         return _run_split(recordings, out_dir, 0, config, model_config, train_config, log)
     chosen = range(config.splits) if config.only_split is None else [config.only_split]
@@ -111,7 +115,7 @@ def run_ablation(recordings, out_dir, config: AblationConfig = AblationConfig(),
 
 
 def _run_split(recordings, out_dir, split, config, model_config, train_config, log) -> dict:
-    train_config = replace(train_config or TrainConfig(), steps=config.steps, seed=config.seed, threads=config.threads)
+    train_config = replace(train_config, steps=config.steps, seed=config.seed, threads=config.threads)
     protocol = _protocol(config, model_config, train_config)
     finished = _finished_split(out_dir / "ablation.json", protocol, config, split)
     if finished:

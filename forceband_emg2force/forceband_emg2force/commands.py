@@ -122,8 +122,9 @@ def _ablate(args) -> int:
         from forceband_emg2force.train import load_config
 
         model_config, train_config = load_config(args.config)
-        config = AblationConfig(steps=args.steps, calibration_steps=args.calibration_steps,
-                                held_out_users=args.held_out, seed=args.seed, threads=args.threads,
+        budgets = {k: v for k, v in (("steps", args.steps), ("calibration_steps", args.calibration_steps))
+                   if v is not None}
+        config = AblationConfig(**budgets, held_out_users=args.held_out, seed=args.seed, threads=args.threads,
                                 variants=tuple(args.variants), splits=args.splits, only_split=args.split)
         result = run_ablation(load_recordings(args.data), args.out, config, model_config, train_config,
                               log=lambda text: print(text, file=sys.stderr))
@@ -219,8 +220,11 @@ def register(subparsers):
     ablate.add_argument("--data", required=True, nargs="+", help="dataset directory")
     ablate.add_argument("--out", default="ablation", help="output directory (default ./ablation)")
     ablate.add_argument("--config", help="YAML with `model:` and `training:` sections")
-    ablate.add_argument("--steps", type=positive_int, default=1200, help="pre-training steps per variant")
-    ablate.add_argument("--calibration-steps", type=non_negative_int, default=300)
+    ablate.add_argument("--steps", type=positive_int,
+                        help="pre-training steps per variant (default: training.steps of --config or of "
+                        "train_default.yaml)")
+    ablate.add_argument("--calibration-steps", type=non_negative_int,
+                        help="calibration steps per held-out user (default: as `forceband calibrate`)")
     ablate.add_argument("--held-out", type=positive_int, default=2, help="held-out users (default 2)")
     ablate.add_argument("--seed", type=int, default=0, help="seeds the user shuffle and training (default 0)")
     ablate.add_argument("--splits", type=positive_int, default=1,

@@ -57,9 +57,8 @@ def three_user_recordings(tmp_path_factory):
 
 def test_splits_hold_out_disjoint_users_run_separately_and_average(three_user_recordings, tiny_model_config,
                                                                    tmp_path):
-    train = TrainConfig(batch_size=2, checkpoint_every=1)
-    config = AblationConfig(steps=2, calibration_steps=1, held_out_users=1, threads=1, variants=("full", "ridge"),
-                            splits=2)
+    train = TrainConfig(steps=2, batch_size=2, checkpoint_every=1)   # no ablation steps: the training config's
+    config = AblationConfig(calibration_steps=1, held_out_users=1, threads=1, variants=("full", "ridge"), splits=2)
     quiet = dict(model_config=tiny_model_config, train_config=train, log=lambda _: None)
 
     # One split in its own process first (as on a cluster): only its folder is written.
@@ -83,6 +82,8 @@ def test_splits_hold_out_disjoint_users_run_separately_and_average(three_user_re
         assert row["mae_n_sd"] == pytest.approx(abs(per_split[0] - per_split[1]) / 2 ** 0.5)
     assert "cold_mae_n" in result["rows"][0] and "full_vs_baseline_mae_reduction" in result["checks"]
     assert "mean over 2 splits" in (tmp_path / "ablation.md").read_text()
+    full_model = checkpoint.load(tmp_path / "split-0" / "models" / "full__8_ch_anatomical.pt")
+    assert result["config"]["steps"] == 2 and full_model.train_config["training"]["steps"] == 2
 
     # A different protocol is not mixed with stored splits: they are run again.
     log.clear()
