@@ -16,7 +16,7 @@ model:
   freeze_dinov3: true
 training:
   seed: 0
-  steps: 1200
+  steps: 2400            # measured better than 1200 after calibration (README, ablation)
   batch_size: 16
   learning_rate: 0.002
   weight_decay: 0.01

@@ -28,7 +28,9 @@ from forceband_emg2force.preprocessing import FilterConfig, Preprocessor
 @dataclass
 class TrainConfig:
     seed: int = 0
-    steps: int = 1200
+    steps: int = 2400
+    """Measured on the simulated dataset (4-split ablation): 2400 steps beat 1200 by 0.017 N MAE after
+    calibration (0.392 vs 0.409 N); the model still underfits its pre-training users at 1200."""
     batch_size: int = 16
     learning_rate: float = 2e-3
     weight_decay: float = 0.01
