@@ -4,8 +4,8 @@ fingertip sensors.
 The input bag is only read, and its messages are never re-serialised: its storage files are copied
 byte for byte (in a background thread, while the labels are computed). Beside each /forceband/emg
 block goes one /forceband/finger_forces block with the same header stamp, first_sample_index and
-sample count (and the EMG message's log time): every EMG sample gets an estimate (but those of a
-block with a NaN or infinite sample, which is left out as a gap and counted in the summary). For a bag of one
+sample count (and the EMG message's log time): every EMG sample gets an estimate, except in a block
+with a NaN or infinite sample, which is left out as a gap and counted in the summary. For a bag of one
 indexed MCAP file (what the recorder and the simulator write) the labels are appended to the copy as
 chunks of their own after the original data section (forceband_bags.mcap_append), so the labeled
 bag is still one file that iterates in log-time order. Other bags (sqlite3, split or unindexed MCAP,

@@ -68,7 +68,7 @@ def test_sample_clock_follows_the_lower_envelope_and_drift():
 
 
 def test_fixed_rate_pacer_keeps_its_grid_and_restarts_after_a_stall():
-    period = 0.05
+    period = 0.1   # long enough that a loaded machine's sleep overshoot stays under one period
     pacer = FixedRatePacer(period)
     start = pacer.deadline
     for _ in range(3):

@@ -111,7 +111,8 @@ def line_device():
 
 def test_serial_fallback_over_a_pty(ros_graph, line_device):
     ros_graph.add(TipForceNode(context=ros_graph.context, parameter_overrides=[
-        Parameter("backend", value="serial"), Parameter("ports", value=[line_device.port]), Parameter("baudrate", value=115200)]))
+        Parameter("backend", value="serial"), Parameter("ports", value=[line_device.port]),
+        Parameter("baudrate", value=115200)]))
     _, received = _listen(ros_graph)
     assert ros_graph.wait_for(lambda: len(received) > 10, 10.0)
     assert received[-1].grip_force_n == pytest.approx(2.25)
