@@ -5,7 +5,9 @@ sample time plus a transport delay that is never negative and is usually close t
 (USB/pty latency), with occasional long stalls (scheduler, full buffers). So the lower envelope of
 `arrival_time - index * period` is the device-to-host offset, and its slope over tens of seconds
 is the crystal drift. `SampleClock` keeps the minimum residual per one-second bin over a sliding
-window and fits a line through those minima: every sample is then stamped at
+window, takes the slope of those minima (bounded by MAX_DRIFT) and lays the line under all of them,
+so a whole second of late reads (a stalled reader thread) can neither lift nor tilt it much. Every
+sample is then stamped at
 `offset + index * period * (1 + drift)` in host time (ns, the ROS system clock), which puts the
 three devices on one time base to well within a sample period, whatever their read jitter.
 """
@@ -15,6 +17,9 @@ import time
 import numpy as np
 
 NS_PER_S = 1_000_000_000
+MAX_DRIFT = 500e-6
+"""Bound on the device-vs-host rate difference: crystals are good to tens of ppm, so a steeper slope of
+the minima comes from a stretch of late reads, not from the device."""
 
 
 class SampleClock:
@@ -58,13 +63,13 @@ class SampleClock:
         indices = np.fromiter((b[0] for b in self._bins.values()), dtype=np.float64)
         residuals = np.fromiter((b[1] for b in self._bins.values()), dtype=np.float64)
         self._anchor_index = int(indices[-1])
+        relative = indices - self._anchor_index
+        slope = 0.0
         if len(indices) >= 4 and indices[-1] > indices[0]:
-            slope, intercept = np.polyfit(indices - self._anchor_index, residuals, 1)
-            self._drift = slope / self._period_ns
-            self._offset_ns = intercept
-        else:
-            self._drift = 0.0
-            self._offset_ns = residuals.min()
+            bound = MAX_DRIFT * self._period_ns
+            slope = float(np.clip(np.polyfit(relative, residuals, 1)[0], -bound, bound))
+        self._drift = slope / self._period_ns
+        self._offset_ns = float(np.min(residuals - slope * relative))
 
     def stamp_ns(self, index: int) -> int:
         """Host time (ns) at which sample `index` was taken."""

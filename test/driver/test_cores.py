@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from forceband_driver.clock import FixedRatePacer, SampleClock
+from forceband_driver.clock import MAX_DRIFT, FixedRatePacer, SampleClock
 from forceband_driver.dashboard import Dashboard
 from forceband_driver.fsr.calibration import FsrCalibration
 from forceband_driver.imu.fusion import OrientationFilter, quaternion_to_euler_deg
@@ -65,6 +65,20 @@ def test_sample_clock_follows_the_lower_envelope_and_drift():
     probe = 250 * 20
     assert abs(clock.stamp_ns(probe) - (start_ns + probe * 4_000_000 * (1 + drift))) < 1_000_000
     assert clock.drift_ppm == pytest.approx(50.0, abs=20.0)
+
+
+def test_sample_clock_is_not_pulled_off_by_a_second_of_late_reads():
+    """A reader thread starved for a whole second (every read 25 ms late, as on a busy host) amid reads
+    0.5 ms late: the line stays under the minima and its slope within MAX_DRIFT, so every stamp, during
+    the stall and after it, stays within 1.5 ms (the 0.5-ms transport delay plus MAX_DRIFT over a second)."""
+    clock = SampleClock(250.0)
+    start_ns = 1_000_000_000_000
+    for index in range(5, 250 * 8, 5):
+        late_ns = 25_000_000 if 250 * 4 <= index < 250 * 5 else 500_000
+        clock.observe(index, start_ns + index * 4_000_000 + late_ns)
+        if index > 250:
+            assert abs(clock.stamp_ns(index) - (start_ns + index * 4_000_000)) < 1_500_000, index
+    assert abs(clock.drift_ppm) <= MAX_DRIFT * 1e6
 
 
 def test_fixed_rate_pacer_keeps_its_grid_and_restarts_after_a_stall():
