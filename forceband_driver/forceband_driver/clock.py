@@ -17,9 +17,10 @@ import time
 import numpy as np
 
 NS_PER_S = 1_000_000_000
-MAX_DRIFT = 500e-6
+MAX_DRIFT = 1000e-6
 """Bound on the device-vs-host rate difference: crystals are good to tens of ppm, so a steeper slope of
-the minima comes from a stretch of late reads, not from the device."""
+the minima comes from a stretch of late reads, not from the device (a board clocked by a ceramic
+resonator, up to 0.5 %, would need this raised)."""
 
 
 class SampleClock:

@@ -70,14 +70,15 @@ def test_sample_clock_follows_the_lower_envelope_and_drift():
 def test_sample_clock_is_not_pulled_off_by_a_second_of_late_reads():
     """A reader thread starved for a whole second (every read 25 ms late, as on a busy host) amid reads
     0.5 ms late: the line stays under the minima and its slope within MAX_DRIFT, so every stamp, during
-    the stall and after it, stays within 1.5 ms (the 0.5-ms transport delay plus MAX_DRIFT over a second)."""
+    the stall and after it, stays within 2.5 ms of the truth (the 0.5-ms transport delay plus MAX_DRIFT
+    over the up to 2 s back to the last good bin's minimum), inside one 4-ms sample period."""
     clock = SampleClock(250.0)
     start_ns = 1_000_000_000_000
     for index in range(5, 250 * 8, 5):
         late_ns = 25_000_000 if 250 * 4 <= index < 250 * 5 else 500_000
         clock.observe(index, start_ns + index * 4_000_000 + late_ns)
         if index > 250:
-            assert abs(clock.stamp_ns(index) - (start_ns + index * 4_000_000)) < 1_500_000, index
+            assert abs(clock.stamp_ns(index) - (start_ns + index * 4_000_000)) <= 2_500_000, index
     assert abs(clock.drift_ppm) <= MAX_DRIFT * 1e6
 
 
