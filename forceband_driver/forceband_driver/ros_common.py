@@ -33,6 +33,7 @@ LATEST_QOS = QoSProfile(
 """Control inputs, where only the newest value counts: a deeper queue turns a busy executor into delay
 (50 queued GripForce messages at 250 Hz are 200 ms old, twice the force controller's staleness limit)."""
 
+
 class BackgroundSpinner:
     """Spins `executor` in a daemon thread until stop(), for a process that owns several nodes and has
     other work on its main thread (robot-sim, the demo dashboard, the test graph). The thread stops

@@ -209,15 +209,19 @@ class StreamLabeler:
             self.model.check_channels(emg.channel_names)
             emg, dropped = emg.finite()
             self.non_finite_emg_blocks += dropped
-        if emg is not None and len(emg):
-            if self._waiting is not None and not self._waiting.same_stream(emg):
-                self._ready.append(self._waiting)
-                self._waiting = None
-            self._waiting = emg if self._waiting is None else EmgBlocks.join([self._waiting, emg])
+            if len(emg):
+                self._hold(emg)
         self._release_waiting()
         if sum(b.num_samples for b in self._ready) >= CHUNK_SAMPLES:
             return self._process_ready()
         return []
+
+    def _hold(self, emg: EmgBlocks):
+        """Queue EMG blocks until their IMU is in; a change of stream releases what was waiting."""
+        if self._waiting is not None and not self._waiting.same_stream(emg):
+            self._ready.append(self._waiting)
+            self._waiting = None
+        self._waiting = emg if self._waiting is None else EmgBlocks.join([self._waiting, emg])
 
     def finish(self) -> list:
         if self._waiting is not None:
