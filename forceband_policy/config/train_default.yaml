@@ -3,6 +3,7 @@
 variant: force             # force | continuous | binary (the --variant flag overrides it)
 chunk_size: 50             # K action steps per chunk (5 s at 10 fps)
 n_action_steps: 10         # executed before re-planning (1 s at 10 fps)
+action_positions: relative # chunk positions as offsets from the TCP at the chunk's start (or absolute)
 image_height: 96
 image_width: 128
 encoder: cnn               # cnn (from scratch) or dinov3 (needs pretrained_dir)
@@ -15,6 +16,7 @@ context_layers: 1          # encoder layers over image + entity + state tokens
 decoder_layers: 3
 feedforward: 512
 dropout: 0.1
+velocity_t_min: 0.05       # the decoder predicts the clean chunk; v = (x_t - chunk) / max(t, this)
 flow_steps: 10             # Euler steps t = 1 (noise) -> 0 (action) at inference
 t_distribution: beta       # t ~ Beta(alpha, beta) * 0.999 + 0.001 in training (or uniform)
 t_beta_alpha: 1.5
@@ -22,6 +24,7 @@ t_beta_beta: 1.0
 loss_weight_pose: 1.0      # p and r6D
 loss_weight_grasp: 1.0     # g
 loss_weight_force: 1.0     # f (force variant only)
+loss_weight_prior: 1.0     # the chunk prior's own regression loss
 force_observation: null    # null: the variant decides (force: yes, baselines: no); false = no-force ablation
 binary_threshold: 0.5      # binary variant: g above this is open
 augment: true              # image shifts and colour jitter in training

@@ -13,7 +13,8 @@ from forceband_policy.configuration import ConfigError, PolicyConfig
 from forceband_policy.model import FlowMatchingPolicy
 from forceband_policy.processor import PolicyProcessor
 
-FORMAT = "forceband-policy/1"
+FORMAT = "forceband-policy/2"
+"""2: relative chunk positions (config.action_positions) and the relation token; a /1 checkpoint is refused."""
 
 
 class CheckpointError(ValueError):
@@ -32,13 +33,14 @@ class Policy(torch.nn.Module):
     def forward(self, batch: dict, augment=None):
         """Training loss of a raw batch (ChunkSampler.batch): (loss, {component: loss})."""
         observation = self.processor.preprocess(batch["image"], batch["tokens"], batch["state"], augment)
-        return self.network(observation, self.processor.action_targets(batch["action"]), batch["mask"])
+        return self.network(observation, self.processor.action_targets(batch["action"], batch["state"]),
+                            batch["mask"])
 
     @torch.no_grad()
     def predict(self, image, tokens, state, noise):
         """Raw observation tensors (B, ...) and noise (B, K, 11) -> raw action chunks (B, K, 11)."""
         observation = self.processor.preprocess(image, tokens, state)
-        return self.processor.postprocess(self.network.sample(observation, noise))
+        return self.processor.postprocess(self.network.sample(observation, noise), state)
 
 
 @dataclass

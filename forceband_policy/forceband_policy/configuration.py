@@ -13,6 +13,7 @@ import pathlib
 from dataclasses import dataclass, field
 
 VARIANTS = ("force", "continuous", "binary")
+POSITION_FRAMES = ("relative", "absolute")
 ENCODERS = ("cnn", "dinov3")
 TIME_DISTRIBUTIONS = ("beta", "uniform")
 DEVICES = ("auto", "cpu", "cuda")
@@ -44,6 +45,14 @@ class PolicyConfig:
     chunk is consistent (fewer switches between modes of the action distribution than re-planning every
     step); inference (~20 ms) is far inside that second, and the force controller closes the fast loop."""
 
+    action_positions: str = "relative"
+    """relative: a chunk's positions are offsets from the TCP position observed at its start (UMI's relative
+    trajectories); absolute: positions in the base frame. Relative is the default because the offset to the
+    object or the target is a difference of two token rows, the same function wherever the object lies, so 15
+    demonstrations per object cover the table; absolute positions make the network learn the map from every
+    placement to its grasp point, which 15 placements do not pin down to the jaws' few-millimetre tolerance.
+    Rotations, g and f stay absolute (the grasp yaw is the object's yaw, read off its token)."""
+
     image_height: int = 96
     image_width: int = 128
     encoder: str = "cnn"
@@ -62,6 +71,9 @@ class PolicyConfig:
     feedforward: int = 512
     dropout: float = 0.1
 
+    velocity_t_min: float = 0.05
+    """The decoder predicts the clean chunk; v = (x_t - chunk) / max(t, velocity_t_min), which bounds the
+    velocity loss's weight on the clean-chunk error near t = 0 (model.py)."""
     flow_steps: int = 10
     """Euler steps from t = 1 (noise) to t = 0 (action) at inference."""
     t_distribution: str = "beta"
@@ -76,6 +88,9 @@ class PolicyConfig:
     loss_weight_force: float = 1.0
     """Per-component weights of the flow-matching loss (each component's mean squared velocity error over its
     columns and unmasked steps); the force weight is unused by the continuous and binary variants."""
+    loss_weight_prior: float = 1.0
+    """Weight of the chunk prior's own mean squared error to the chunk (same component weights), added to the
+    flow-matching loss."""
     force_observation: bool | None = None
     """Feed the measured grip force (hand token column and state) to the network. None: the variant decides
     (force: yes; continuous and binary: no, as the paper's baselines). false with variant force is the
@@ -89,6 +104,10 @@ class PolicyConfig:
     brightness: float = 0.2
     contrast: float = 0.2
     saturation: float = 0.2
+
+    approach_perturbation_m: float = 0.03
+    """Training only: during the approach, the observed hand is moved by up to 2x this (per axis, in the table
+    plane) while the chunk keeps the demonstrated targets (data.perturb_approach); 0 turns it off."""
 
     seed: int = 0
     steps: int = 6000
@@ -115,6 +134,8 @@ class PolicyConfig:
                 problems.append(message)
 
         need(self.variant in VARIANTS, f"variant={self.variant!r}: use one of {VARIANTS}")
+        need(self.action_positions in POSITION_FRAMES,
+             f"action_positions={self.action_positions!r}: use one of {POSITION_FRAMES}")
         need(self.chunk_size >= 1, f"chunk_size={self.chunk_size}: must be >= 1")
         need(1 <= self.n_action_steps <= max(1, self.chunk_size),
              f"n_action_steps={self.n_action_steps}: must be within 1..chunk_size ({self.chunk_size})")
@@ -134,15 +155,18 @@ class PolicyConfig:
         need(self.feedforward >= 1, f"feedforward={self.feedforward}: must be >= 1")
         need(0.0 <= self.dropout < 1.0, f"dropout={self.dropout}: must be within [0, 1)")
         need(self.flow_steps >= 1, f"flow_steps={self.flow_steps}: must be >= 1")
+        need(0.0 < self.velocity_t_min <= 1.0, f"velocity_t_min={self.velocity_t_min}: must be within (0, 1]")
         need(self.t_distribution in TIME_DISTRIBUTIONS,
              f"t_distribution={self.t_distribution!r}: use one of {TIME_DISTRIBUTIONS}")
         need(self.t_beta_alpha > 0 and self.t_beta_beta > 0, "t_beta_alpha and t_beta_beta must be > 0")
         weights = self.loss_weights
-        need(all(w >= 0 for w in (self.loss_weight_pose, self.loss_weight_grasp, self.loss_weight_force)),
+        need(all(w >= 0 for w in (self.loss_weight_pose, self.loss_weight_grasp, self.loss_weight_force,
+                                   self.loss_weight_prior)),
              "loss weights must be >= 0")
         need(sum(weights.values()) > 0, f"variant {self.variant} has no component with a positive loss weight")
         need(0.0 < self.binary_threshold < 1.0, f"binary_threshold={self.binary_threshold}: must be within (0, 1)")
         need(self.shift_px >= 0, f"shift_px={self.shift_px}: must be >= 0")
+        need(self.approach_perturbation_m >= 0, f"approach_perturbation_m={self.approach_perturbation_m}: must be >= 0")
         need(all(0 <= v < 1 for v in (self.brightness, self.contrast, self.saturation)),
              "brightness, contrast and saturation jitter must be within [0, 1)")
         need(self.steps >= 0 and self.batch_size >= 1, f"steps={self.steps} must be >= 0, batch_size >= 1")

@@ -11,8 +11,9 @@ import torch
 from torch.nn import functional as F
 
 from forceband_retarget.episodes import IMAGE_KEY
+from forceband_retarget.tokens import TOKEN_LAYOUT
 
-from forceband_policy.configuration import ACTION_DIM, PolicyConfig
+from forceband_policy.configuration import ACTION_DIM, POSITION, PolicyConfig
 
 
 class EpisodeDataError(ValueError):
@@ -30,9 +31,12 @@ class Frames:
     valid: np.ndarray
     episode_end: np.ndarray
     objects: list
+    rotation_base_scene: np.ndarray = None
+    """(3, 3) rotation of T_base_scene (tokens are in the scene frame, state and actions in the base frame);
+    None: the identity."""
 
     @classmethod
-    def from_episodes(cls, episodes: list, objects: list = ()) -> "Frames":
+    def from_episodes(cls, episodes: list, objects: list = (), rotation_base_scene=None) -> "Frames":
         """episodes: dicts with IMAGE_KEY, observation.tokens, observation.state, action, valid arrays."""
         if not episodes:
             raise EpisodeDataError("no episodes to train on")
@@ -45,7 +49,9 @@ class Frames:
                      state=np.concatenate([e["observation.state"] for e in episodes]).astype(np.float32),
                      action=np.concatenate([e["action"] for e in episodes]).astype(np.float32),
                      valid=np.concatenate([e["valid"] for e in episodes]).astype(bool),
-                     episode_end=np.concatenate(ends), objects=sorted(set(objects)))
+                     episode_end=np.concatenate(ends), objects=sorted(set(objects)),
+                     rotation_base_scene=np.eye(3) if rotation_base_scene is None else
+                     np.asarray(rotation_base_scene, dtype=float)[:3, :3])
         frames._check()
         return frames
 
@@ -56,7 +62,8 @@ class Frames:
         episodes = [episode_set.frames(i) for i in tqdm(range(len(episode_set)), desc="decode episodes",
                                                          disable=not progress, leave=False)]
         objects = [row["object"] for row in episode_set.episodes if row.get("object")]
-        return cls.from_episodes(episodes, objects)
+        scene = episode_set.info.get("scene") or {}
+        return cls.from_episodes(episodes, objects, scene.get("T_base_scene"))
 
     def _check(self):
         n = len(self.valid)
@@ -88,22 +95,69 @@ class Frames:
         return self.action[steps], inside & self.valid[steps]
 
 
-class ChunkSampler:
-    """Deterministic batches of (images, tokens, state, chunk, mask) as torch tensors."""
+    def chunk_steps(self, chunk_size: int):
+        """Every unmasked step of every training chunk: (actions (M, 11), the state each chunk starts from
+        (M, 11)), what the action normalisation is fitted on."""
+        starts = self.starts
+        action, mask = self.chunk(starts, chunk_size)
+        state = np.broadcast_to(self.state[starts][:, None, :], action.shape)
+        return action[mask], state[mask]
 
-    def __init__(self, frames: Frames, config: PolicyConfig):
+
+class ChunkSampler:
+    """Deterministic batches of (images, tokens, state, chunk, mask) as torch tensors, with the approach
+    perturbation of `perturb_approach` (training only)."""
+
+    def __init__(self, frames: Frames, config: PolicyConfig, augment: bool = True):
         self.frames = frames
         self.config = config
         self.starts = frames.starts
+        self.augment = augment
 
     def batch(self, step: int, batch_size: int, rank: int = 0) -> dict:
         rng = np.random.default_rng([self.config.seed, step, rank])
         index = np.sort(rng.choice(self.starts, size=batch_size, replace=len(self.starts) < batch_size))
         action, mask = self.frames.chunk(index, self.config.chunk_size)
         f = self.frames
-        return {"image": torch.from_numpy(f.images[index]), "tokens": torch.from_numpy(f.tokens[index]),
-                "state": torch.from_numpy(f.state[index]), "action": torch.from_numpy(action),
+        tokens, state = f.tokens[index], f.state[index]
+        if self.augment and self.config.approach_perturbation_m > 0:
+            tokens, state = perturb_approach(tokens, state, f.rotation_base_scene,
+                                             self.config.approach_perturbation_m, rng)
+        return {"image": torch.from_numpy(f.images[index]), "tokens": torch.from_numpy(tokens),
+                "state": torch.from_numpy(state), "action": torch.from_numpy(action),
                 "mask": torch.from_numpy(mask)}
+
+
+ON_TABLE_M = 0.01
+AWAY_FROM_OBJECT_M = 0.015
+
+
+def perturb_approach(tokens, state, rotation_base_scene, sigma_m: float, rng):
+    """DART-style state perturbation for frames of the approach (the object on the table, the hand more than
+    AWAY_FROM_OBJECT_M from it in the table plane): the observed hand is moved by a random planar offset
+    (sigma_m per axis, clipped at 2 sigma) in the hand token, every entity's hand-in-entity pose and the state,
+    while the chunk's targets stay where the demonstration went. The demonstrations alone show each approach
+    from one path; this shows it from around that path, which is what a closed loop needs when the arm is off
+    the demonstrated path (the image is left as it is). Returns perturbed copies."""
+    from forceband_retarget.rotations import from_r6d
+
+    columns = TOKEN_LAYOUT["columns"]
+    position = slice(*columns["entity_position"])
+    rotation = slice(*columns["entity_r6d"])
+    hand_in_entity = slice(*columns["hand_in_entity_position"])
+    object_row = 1 + TOKEN_LAYOUT["entity_kinds"][1:].index("object")
+    hand_xyz, object_xyz = tokens[:, 0, position], tokens[:, object_row, position]
+    approach = (object_xyz[:, 2] < ON_TABLE_M) & \
+        (np.linalg.norm(hand_xyz[:, :2] - object_xyz[:, :2], axis=1) > AWAY_FROM_OBJECT_M)
+    offset = np.zeros((len(tokens), 3))
+    offset[:, :2] = np.clip(rng.normal(0.0, sigma_m, (len(tokens), 2)), -2 * sigma_m, 2 * sigma_m)
+    offset[~approach] = 0.0
+    tokens, state = tokens.copy(), state.copy()
+    tokens[:, 0, position] += offset
+    entity_rotation = from_r6d(tokens[:, 1:, rotation].astype(float))            # (B, E, 3, 3) scene
+    tokens[:, 1:, hand_in_entity] += np.einsum("beji,bj->bei", entity_rotation, offset)
+    state[:, POSITION] += offset @ np.asarray(rotation_base_scene).T
+    return tokens, state
 
 
 def make_augmentation(config: PolicyConfig, generator: torch.Generator):

@@ -3,18 +3,31 @@ spatial-relation tokens condition a transformer decoder whose K action queries c
 
 Flow-matching conventions (LeRobot's pi0 / openpi):
   t = 1 is Gaussian noise, t = 0 is the (normalised) action chunk; x_t = t * noise + (1 - t) * action, a
-  straight path whose velocity dx_t/dt = noise - action is what the decoder regresses (mean squared error,
+  straight path whose velocity dx_t/dt = noise - action is what the loss regresses (mean squared error,
   per-component weights for pose, grasp and force; steps past an episode's end or on invalid frames are
   masked out). Training draws t ~ Beta(1.5, 1) * 0.999 + 0.001 (more samples near the noisy end, where the
   velocity decides the chunk's mode; never exactly 0 or 1). Inference integrates forward Euler from t = 1 to
   t = 0 in `flow_steps` (10) steps of dt = -1 / flow_steps: x <- x + dt * v(x, t).
 
+Parameterisation (x-prediction, velocity loss; Li & He 2025, "Back to Basics: Let Denoising Generative Models
+Denoise"): the decoder outputs the clean chunk, and v = (x_t - chunk) / max(t, velocity_t_min). The clean chunk
+is a chunk prior plus the decoder's correction (zero at initialisation). The prior is an MLP over the relation
+features (PolicyProcessor.relation_features: every token row and the state at once, table-plane positions
+relative to the hand), trained by its own mean squared error to the chunk (loss_weight_prior), so it learns the
+chunk's conditional mean as fast as a plain regressor; the flow adds what a mean cannot hold (which of several
+timings or paths) and detaches the prior, so it cannot pull the prior off the mean. Measured on the reduced
+Table-2 truth set (30 demonstrations, 400 steps, one thread): the velocity-predicting decoder alone sampled
+chunks ~100 mm off the demonstration at every step, that is, it had not yet learned to use its observation; with
+the prior, 13 mm at the first step.
+
 Conditioning tokens: the image encoder's feature map (one token per cell, learned 2-D position embedding), one
 token per spatial-relation row (a shared MLP over the 23 columns; the leading one-hot columns make its first
-layer add a learned embedding per entity kind, and the force column rides on the hand row only), and one state
-token. A transformer encoder mixes them; the decoder's queries are the noisy chunk's steps, each embedded with
-its step position and the flow time (sinusoidal, as pi0: concatenated with the action embedding and mixed by
-an MLP), cross-attending to the conditioning tokens. Output: the velocity (K, 11).
+layer add a learned embedding per entity kind, and the force column rides on the hand row only), one state
+token, and one relation token (an MLP over the relation features: differences between rows, such as object
+minus hand, are one linear layer there, while attention would have to learn them). A transformer encoder
+mixes them; the decoder's queries are the noisy chunk's steps, each embedded with its step position, the flow
+time (sinusoidal, as pi0: concatenated with the action embedding and mixed by an MLP), the prior's step and the
+relation token, cross-attending to the conditioning tokens.
 """
 import math
 
@@ -102,7 +115,12 @@ class FlowMatchingPolicy(nn.Module):
         self.image_position = nn.Parameter(torch.randn(1, cells, d) * 0.02)
         self.token_embedding = nn.Sequential(nn.Linear(token_dim, d), nn.GELU(), nn.Linear(d, d))
         self.state_embedding = nn.Sequential(nn.Linear(ACTION_DIM, d), nn.GELU(), nn.Linear(d, d))
-        self.modality = nn.Parameter(torch.randn(3, d) * 0.02)
+        relation_dim = num_tokens * token_dim + ACTION_DIM   # PolicyProcessor.relation_features
+        self.relation_embedding = nn.Sequential(nn.Linear(relation_dim, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
+        self.chunk_prior = nn.Sequential(nn.Linear(relation_dim, 4 * d), nn.GELU(), nn.Linear(4 * d, 4 * d), nn.GELU(),
+                                         nn.Linear(4 * d, config.chunk_size * ACTION_DIM))
+        self.prior_embedding = nn.Linear(ACTION_DIM, d)
+        self.modality = nn.Parameter(torch.randn(4, d) * 0.02)
         self.context = nn.TransformerEncoder(
             nn.TransformerEncoderLayer(d, config.heads, config.feedforward, config.dropout, activation="gelu",
                                        batch_first=True, norm_first=True),
@@ -114,7 +132,9 @@ class FlowMatchingPolicy(nn.Module):
             nn.TransformerDecoderLayer(d, config.heads, config.feedforward, config.dropout, activation="gelu",
                                        batch_first=True, norm_first=True),
             config.decoder_layers, norm=nn.LayerNorm(d))
-        self.velocity_head = nn.Linear(d, ACTION_DIM)
+        self.correction_head = nn.Linear(d, ACTION_DIM)
+        nn.init.zeros_(self.correction_head.weight)
+        nn.init.zeros_(self.correction_head.bias)
         weights = torch.zeros(len(COMPONENT_COLUMNS), ACTION_DIM)
         component_weights = torch.zeros(len(COMPONENT_COLUMNS))
         for row, (name, columns) in enumerate(COMPONENT_COLUMNS.items()):
@@ -129,20 +149,29 @@ class FlowMatchingPolicy(nn.Module):
         return self.image_encoder.backbone.config.to_dict()
 
     def encode(self, observation: dict):
-        """Preprocessed observation (PolicyProcessor.preprocess) -> conditioning tokens (B, N, d)."""
+        """Preprocessed observation (PolicyProcessor.preprocess) -> (conditioning tokens (B, N, d), the chunk
+        prior (B, K, 11), normalised)."""
         image = self.image_encoder(observation["image"]) + self.image_position + self.modality[0]
         tokens = self.token_embedding(observation["tokens"]) + self.modality[1]
         state = self.state_embedding(observation["state"])[:, None, :] + self.modality[2]
-        context = torch.cat([image, tokens, state], dim=1)
-        return self.context(context) if self.context is not None else context
+        relation = self.relation_embedding(observation["relation"])[:, None, :] + self.modality[3]
+        context = torch.cat([image, tokens, state, relation], dim=1)
+        if self.context is not None:
+            context = self.context(context)
+        prior = self.chunk_prior(observation["relation"]).view(-1, self.config.chunk_size, ACTION_DIM)
+        return context, prior
 
-    def velocity(self, context, x_t, t):
-        """v(x_t, t | context): (B, K, 11) noisy chunk, (B,) times -> (B, K, 11)."""
+    def velocity(self, conditioning, x_t, t):
+        """v(x_t, t | conditioning): (B, K, 11) noisy chunk, (B,) times -> (B, K, 11). The decoder predicts the
+        clean chunk as prior + correction; the velocity follows from it (see the module docstring)."""
+        context, prior = conditioning
+        prior = prior.detach()
         steps = x_t.shape[1]
         time = sinusoidal_time_embedding(t, self.config.d_model)[:, None, :].expand(-1, steps, -1)
         queries = self.action_time_mlp(torch.cat([self.action_embedding(x_t), time], dim=-1))
-        queries = queries + self.step_position[:, :steps]
-        return self.velocity_head(self.decoder(queries, context))
+        queries = queries + self.step_position[:, :steps] + self.prior_embedding(prior) + context[:, -1:, :]
+        chunk = prior + self.correction_head(self.decoder(queries, context))
+        return (x_t - chunk) / t.clamp_min(self.config.velocity_t_min)[:, None, None]
 
     def sample_time(self, batch: int, device):
         config = self.config
@@ -160,22 +189,28 @@ class FlowMatchingPolicy(nn.Module):
         noise = torch.randn_like(action)
         t = self.sample_time(action.shape[0], action.device)
         x_t = t[:, None, None] * noise + (1 - t[:, None, None]) * action
-        error = (self.velocity(self.encode(observation), x_t, t) - (noise - action)) ** 2
-        weight = mask.to(error.dtype)
-        per_column = (error * weight[..., None]).sum(dim=(0, 1)) / weight.sum().clamp_min(1.0)
-        components = self.component_columns @ per_column
-        loss = (components * self.component_weights).sum() / self.component_weights.sum()
+        conditioning = self.encode(observation)
+        weight = mask.to(action.dtype)[..., None]
+
+        def weighted(error):
+            per_column = (error * weight).sum(dim=(0, 1)) / weight.sum().clamp_min(1.0)
+            components = self.component_columns @ per_column
+            return components, (components * self.component_weights).sum() / self.component_weights.sum()
+
+        components, loss = weighted((self.velocity(conditioning, x_t, t) - (noise - action)) ** 2)
+        _, prior_loss = weighted((conditioning[1] - action) ** 2)
+        loss = loss + self.config.loss_weight_prior * prior_loss
         names = list(COMPONENT_COLUMNS)
         return loss, {names[i]: components[i].detach() for i in range(len(names)) if self.component_weights[i] > 0}
 
     @torch.no_grad()
     def sample(self, observation: dict, noise):
         """Euler from t = 1 (noise (B, K, 11)) to t = 0 in flow_steps steps -> normalised chunk (B, K, 11)."""
-        context = self.encode(observation)
+        conditioning = self.encode(observation)
         steps = self.config.flow_steps
         dt = -1.0 / steps
         x = noise
         for i in range(steps):
             t = torch.full((x.shape[0],), 1.0 + i * dt, device=x.device, dtype=x.dtype)
-            x = x + dt * self.velocity(context, x, t)
+            x = x + dt * self.velocity(conditioning, x, t)
         return x

@@ -4,8 +4,8 @@ both call (openpi's habit: one transform stack; the augmentation is a training-o
 The statistics are buffers of `PolicyProcessor`, so they live in the checkpoint's state dict beside the
 weights (diffusion_policy's normalizer habit): a checkpoint needs nothing beside it.
 
-Conventions (diffusion_policy's for absolute pose actions): positions are range-normalised to [-1, 1] over the
-training data; r6D columns pass through (already within [-1, 1], and scaling them per column would break their
+Conventions (diffusion_policy's for pose actions): positions, absolute or relative to the chunk's observed start
+(config.action_positions), are range-normalised to [-1, 1] over the training chunks; r6D columns pass through (already within [-1, 1], and scaling them per column would break their
 unit length); g is range-normalised over [0, 1]; f over its observed range. Tokens: every position, scalar and
 force column is range-normalised per token row (the hand row and each entity row have their own ranges); the
 one-hot and r6D columns pass through. A column that never changes in the data maps to 0.
@@ -38,6 +38,9 @@ def token_scaled_columns() -> list:
 
 
 TOKEN_FORCE_COLUMN = TOKEN_LAYOUT["columns"]["force_n"][0]
+_POSITION_START = TOKEN_LAYOUT["columns"]["entity_position"][0]
+TOKEN_PLANAR = slice(_POSITION_START, _POSITION_START + 2)
+"""Token columns of an entity's position in the table plane (scene x, y)."""
 
 
 def action_scaled_columns() -> list:
@@ -88,16 +91,51 @@ class PolicyProcessor(nn.Module):
         self.tokens = RangeNormaliser((num_tokens, self.token_dim), token_scaled_columns())
         self.state = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
         self.action = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
+        relation_dim = num_tokens * self.token_dim + ACTION_DIM
+        self.relation = RangeNormaliser((relation_dim,), range(relation_dim))
         mean, std = IMAGE_STATISTICS[config.encoder]
         self.register_buffer("image_mean", torch.tensor(mean).view(1, 3, 1, 1))
         self.register_buffer("image_std", torch.tensor(std).view(1, 3, 1, 1))
 
-    def fit(self, tokens: np.ndarray, state: np.ndarray, action: np.ndarray):
-        """Statistics from the training frames (valid ones only): tokens (N, T, D), state/action (N, 11)."""
+    def fit(self, tokens: np.ndarray, state: np.ndarray, chunk_action: np.ndarray, chunk_state: np.ndarray):
+        """Statistics from the training data: tokens (N, T, D) and state (N, 11) of the valid frames; every
+        unmasked chunk step's raw action (M, 11) with the state its chunk starts from (M, 11)."""
         grasp_range = {GRASP: (0.0, 1.0)}
         self.tokens.fit(tokens.min(axis=0), tokens.max(axis=0))
         self.state.fit(state.min(axis=0), state.max(axis=0), grasp_range)
+        relation = self.relation_features(torch.as_tensor(tokens), torch.as_tensor(state)).numpy()
+        self.relation.fit(relation.min(axis=0), relation.max(axis=0))
+        action = self.to_action_frame(torch.as_tensor(chunk_action), torch.as_tensor(chunk_state)).numpy()
         self.action.fit(action.min(axis=0), action.max(axis=0), grasp_range)
+
+    @staticmethod
+    def relation_features(tokens, state):
+        """(B, T, D) tokens, (B, 11) state -> (B, T * D + 11): the observation with every row's table-plane
+        position taken relative to the hand's and the state's x, y dropped, so the chunk prior sees the same
+        input for the same hand-object-target arrangement anywhere on the table. It cannot learn the map from
+        each demonstrated placement to its grasp point (15 placements per object are too few to pin it down),
+        only the map from relations to motion, which holds on placements never demonstrated."""
+        tokens = tokens.clone()
+        tokens[..., TOKEN_PLANAR] = tokens[..., TOKEN_PLANAR] - tokens[..., :1, TOKEN_PLANAR]
+        state = state.clone()
+        state[..., 0:2] = 0.0
+        return torch.cat([tokens.flatten(-2), state.to(tokens.dtype)], dim=-1)
+
+    def to_action_frame(self, action, state):
+        """Raw actions (..., 11) -> the frame the flow works in: positions minus the chunk's starting state
+        position (state (..., 11), broadcast over the chunk's steps) when they are relative."""
+        if self.config.action_positions == "absolute":
+            return action
+        action = action.clone()
+        action[..., POSITION] = action[..., POSITION] - state[..., POSITION].to(action.dtype)
+        return action
+
+    def from_action_frame(self, action, state):
+        if self.config.action_positions == "absolute":
+            return action
+        action = action.clone()
+        action[..., POSITION] = action[..., POSITION] + state[..., POSITION].to(action.dtype)
+        return action
 
     def preprocess(self, image, tokens, state, augment=None) -> dict:
         """THE observation transform of training and inference. image uint8 (B, H, W, 3), tokens (B, T, D),
@@ -105,19 +143,25 @@ class PolicyProcessor(nn.Module):
         image = image.permute(0, 3, 1, 2).to(self.image_mean.dtype) / 255.0
         if augment is not None:
             image = augment(image)
-        tokens = self.tokens.normalise(tokens.to(self.image_mean.dtype))
-        state = self.state.normalise(state.to(self.image_mean.dtype))
+        tokens, state = tokens.to(self.image_mean.dtype), state.to(self.image_mean.dtype)
+        relation = self.relation.normalise(self.relation_features(tokens, state))
+        tokens = self.tokens.normalise(tokens)
+        state = self.state.normalise(state)
         if not self.config.uses_force_observation:
             tokens = tokens.clone()
             tokens[..., 0, TOKEN_FORCE_COLUMN] = 0.0
             state = state.clone()
             state[..., FORCE] = 0.0
-        return {"image": (image - self.image_mean) / self.image_std, "tokens": tokens, "state": state}
+            relation = relation.clone()
+            relation[..., [TOKEN_FORCE_COLUMN, relation.shape[-1] - ACTION_DIM + FORCE]] = 0.0
+        return {"image": (image - self.image_mean) / self.image_std, "tokens": tokens, "state": state,
+                "relation": relation}
 
-    def action_targets(self, action):
-        """Raw actions (..., 11) -> what the flow is trained to produce: normalised, g binarised for the
-        binary variant, f zeroed for the baselines (its loss weight is 0 there too)."""
-        action = action.to(self.image_mean.dtype).clone()
+    def action_targets(self, action, state):
+        """Raw action chunks (B, K, 11) from observed states (B, 11) -> what the flow is trained to produce: in
+        the action frame, normalised, g binarised for the binary variant, f zeroed for the baselines (its loss
+        weight is 0 there too)."""
+        action = self.to_action_frame(action.to(self.image_mean.dtype), state[..., None, :]).clone()
         if self.config.variant == "binary":
             action[..., GRASP] = (action[..., GRASP] > self.config.binary_threshold).to(action.dtype)
         normalised = self.action.normalise(action)
@@ -125,10 +169,11 @@ class PolicyProcessor(nn.Module):
             normalised[..., FORCE] = 0.0
         return normalised
 
-    def postprocess(self, normalised):
-        """Network output (..., 11) -> executable actions: g clipped to [0, 1] (thresholded to 0 / 1 for the
-        binary variant), f >= 0 (0 for the baselines). r6D is left to Gram-Schmidt at execution."""
-        action = self.action.unnormalise(normalised)
+    def postprocess(self, normalised, state):
+        """Network output (B, K, 11) for observed states (B, 11) -> executable actions in the base frame: g
+        clipped to [0, 1] (thresholded to 0 / 1 for the binary variant), f >= 0 (0 for the baselines). r6D is
+        left to Gram-Schmidt at execution."""
+        action = self.from_action_frame(self.action.unnormalise(normalised), state[..., None, :])
         grasp = action[..., GRASP].clamp(0.0, 1.0)
         if self.config.variant == "binary":
             grasp = (grasp > self.config.binary_threshold).to(action.dtype)

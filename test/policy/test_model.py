@@ -19,7 +19,8 @@ def _frames(toy, episodes=1, length=8, seed=1, invalid=()):
 def _policy(config, frames):
     torch.manual_seed(config.seed)
     policy = Policy(config, frames.tokens.shape[1], TOKEN_LAYOUT["token_dim"])
-    policy.processor.fit(frames.tokens[frames.valid], frames.state[frames.valid], frames.action[frames.valid])
+    policy.processor.fit(frames.tokens[frames.valid], frames.state[frames.valid],
+                         *frames.chunk_steps(config.chunk_size))
     return policy
 
 
@@ -74,12 +75,15 @@ def test_steps_past_the_episode_end_and_invalid_frames_are_masked_out_of_the_los
         out.retain_grad()
         outputs.append(out)
 
-    policy.network.velocity_head.register_forward_hook(keep)
+    policy.network.correction_head.register_forward_hook(keep)
+    policy.network.chunk_prior.register_forward_hook(keep)
     loss, _ = policy(batch)
     loss.backward()
-    gradient = outputs[0].grad.abs().sum(dim=-1)          # (B, K): how much each step's velocity counts
-    assert (gradient[~batch["mask"]] == 0).all()
-    assert (gradient[batch["mask"]] > 0).all()
+    correction = outputs[1].grad.abs().sum(dim=-1)        # (B, K): how much each step's velocity counts
+    prior = outputs[0].grad.view(correction.shape + (-1,)).abs().sum(dim=-1)    # and each step of the prior
+    for gradient in (correction, prior):
+        assert (gradient[~batch["mask"]] == 0).all()
+        assert (gradient[batch["mask"]] > 0).all()
 
 
 def test_sampling_starts_only_on_valid_frames(toy):
@@ -95,26 +99,46 @@ def test_normalisation_lives_in_the_state_dict_and_leaves_r6d_alone(toy):
     keys = policy.state_dict().keys()
     assert {"processor.action.centre", "processor.action.half_range", "processor.tokens.centre",
             "processor.state.centre"} <= set(keys)
-    actions = torch.from_numpy(frames.action)
-    targets = policy.processor.action_targets(actions)
-    np.testing.assert_allclose(targets[:, 3:9], actions[:, 3:9])                 # r6D passes through
-    assert targets[:, :3].abs().max() <= 1.0 + 1e-5 and targets[:, :3].abs().max() > 0.99   # positions in [-1, 1]
-    np.testing.assert_allclose(policy.processor.postprocess(targets), actions, atol=1e-5)
+    chunks, mask = frames.chunk(frames.starts, policy.config.chunk_size)
+    actions, state = torch.from_numpy(chunks), torch.from_numpy(frames.state[frames.starts])
+    targets = policy.processor.action_targets(actions, state)
+    np.testing.assert_allclose(targets[..., 3:9], actions[..., 3:9])                 # r6D passes through
+    positions = targets[..., :3][torch.from_numpy(mask)]
+    assert positions.abs().max() <= 1.0 + 1e-5 and positions.abs().max() > 0.99   # positions in [-1, 1]
+    np.testing.assert_allclose(policy.processor.postprocess(targets, state), actions, atol=1e-5)
+
+
+def test_relative_positions_are_offsets_from_the_chunk_start(toy):
+    frames = _frames(toy, episodes=3)
+    chunks, _ = frames.chunk(frames.starts, 4)
+    actions, state = torch.from_numpy(chunks), torch.from_numpy(frames.state[frames.starts])
+    relative = _policy(toy.tiny_config(action_positions="relative"), frames).processor
+    absolute = _policy(toy.tiny_config(action_positions="absolute"), frames).processor
+    moved = state.clone()
+    moved[:, :3] += torch.tensor([0.1, -0.05, 0.02])
+    shifted = actions.clone()
+    shifted[..., :3] += torch.tensor([0.1, -0.05, 0.02])
+    # the same motion from a shifted start is the same target for the relative policy, not for the absolute one
+    torch.testing.assert_close(relative.action_targets(shifted, moved), relative.action_targets(actions, state))
+    assert not torch.allclose(absolute.action_targets(shifted, moved), absolute.action_targets(actions, state))
+    # and the relative policy's output lands where its observed start says
+    torch.testing.assert_close(relative.postprocess(relative.action_targets(actions, state), moved)[..., :3],
+                               shifted[..., :3], atol=1e-5, rtol=0)
 
 
 def test_the_baselines_change_only_what_the_action_head_is_trained_on(toy):
     frames = _frames(toy, episodes=3)
-    actions = torch.from_numpy(frames.action)
+    actions, state = torch.from_numpy(frames.action)[:, None], torch.from_numpy(frames.state)
     binary = _policy(toy.tiny_config(variant="binary"), frames)
-    targets = binary.processor.action_targets(actions)
-    assert set(targets[:, GRASP].unique().tolist()) == {-1.0, 1.0}
-    assert (targets[:, FORCE] == 0).all()
-    out = binary.processor.postprocess(targets)
-    assert set(out[:, GRASP].unique().tolist()) == {0.0, 1.0} and (out[:, FORCE] == 0).all()
+    targets = binary.processor.action_targets(actions, state)
+    assert set(targets[..., GRASP].unique().tolist()) == {-1.0, 1.0}
+    assert (targets[..., FORCE] == 0).all()
+    out = binary.processor.postprocess(targets, state)
+    assert set(out[..., GRASP].unique().tolist()) == {0.0, 1.0} and (out[..., FORCE] == 0).all()
     continuous = _policy(toy.tiny_config(variant="continuous"), frames)
-    out = continuous.processor.postprocess(continuous.processor.action_targets(actions))
-    np.testing.assert_allclose(out[:, GRASP], actions[:, GRASP], atol=1e-5)
-    assert (out[:, FORCE] == 0).all()
+    out = continuous.processor.postprocess(continuous.processor.action_targets(actions, state), state)
+    np.testing.assert_allclose(out[..., GRASP], actions[..., GRASP], atol=1e-5)
+    assert (out[..., FORCE] == 0).all()
     # the baselines do not see the measured force; the force policy does
     pressing = np.flatnonzero(frames.state[:, FORCE] > 1.0)[:2]
     image, tokens, state = (torch.from_numpy(a[pressing]) for a in (frames.images, frames.tokens, frames.state))

@@ -65,7 +65,7 @@ def test_runner_refuses_a_network_that_outputs_nan(trained, tmp_path):
     path, frames = trained
     loaded = checkpoint.load(path)
     with torch.no_grad():
-        loaded.policy.network.velocity_head.bias[0] = float("nan")
+        loaded.policy.network.correction_head.bias[0] = float("nan")
     runner = PolicyRunner(loaded)
     with pytest.raises(PolicyError, match="non-finite"):
         runner.predict_chunk(*_observation(frames))

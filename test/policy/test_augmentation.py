@@ -1,0 +1,60 @@
+"""The approach perturbation and the translation-invariant relation features, checked against the one token
+builder (forceband_retarget.tokens.build_tokens) on real poses."""
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from forceband_retarget.rotations import make_pose, to_r6d
+from forceband_retarget.tokens import build_tokens
+
+from forceband_policy.data import perturb_approach
+from forceband_policy.processor import PolicyProcessor
+
+TOP_DOWN = np.diag([1.0, -1.0, -1.0])
+
+
+def _scene(hand_xyz, object_xyz, object_yaw=0.4, target_xy=(0.3, 0.2), grasp=0.6, force=0.0):
+    hand = make_pose(TOP_DOWN, hand_xyz)
+    entities = [("object", make_pose(Rotation.from_euler("z", object_yaw).as_matrix(), object_xyz)),
+                ("target", make_pose(Rotation.from_euler("z", -0.3).as_matrix(), [*target_xy, 0.0]))]
+    return build_tokens(hand, grasp, force, entities)
+
+
+def test_the_perturbed_hand_is_the_token_builders_hand_moved_and_the_state_follows_in_the_base_frame():
+    rotation_base_scene = Rotation.from_euler("z", 0.7).as_matrix()
+    approach = _scene([0.45, 0.0, 0.2], [0.5, -0.1, 0.0])
+    at_object = _scene([0.5, -0.1, 0.06], [0.5, -0.1, 0.0])          # hand on the object: not the approach
+    lifted = _scene([0.5, -0.1, 0.15], [0.5, -0.1, 0.09])             # object in the air: not the approach
+    tokens = np.stack([approach, at_object, lifted])
+    hand_scene = tokens[:, 0, 3:6].astype(float)
+    state = np.zeros((3, 11), np.float32)
+    state[:, :3] = hand_scene @ rotation_base_scene.T + [0.1, 0.2, 0.0]
+    state[:, 3:9] = to_r6d(rotation_base_scene @ TOP_DOWN)
+    perturbed, moved_state = perturb_approach(tokens, state, rotation_base_scene, 0.03, np.random.default_rng(0))
+
+    offset = perturbed[0, 0, 3:6] - tokens[0, 0, 3:6]
+    assert 0.001 < np.linalg.norm(offset) <= 2 * 0.03 * np.sqrt(2) + 1e-6 and offset[2] == 0.0
+    expected = _scene(hand_scene[0] + offset, [0.5, -0.1, 0.0])
+    np.testing.assert_allclose(perturbed[0], expected, atol=1e-5)   # every row as if the hand were there
+    np.testing.assert_allclose(moved_state[0, :3], state[0, :3] + rotation_base_scene @ offset, atol=1e-5)
+    np.testing.assert_array_equal(moved_state[0, 3:], state[0, 3:])
+    np.testing.assert_array_equal(perturbed[1:], tokens[1:])
+    np.testing.assert_array_equal(moved_state[1:], state[1:])
+    assert np.array_equal(tokens[0], approach), "the input is not modified"
+
+
+def test_relation_features_are_the_same_anywhere_on_the_table_but_not_at_another_height():
+    here = _scene([0.45, 0.0, 0.2], [0.5, -0.1, 0.0], target_xy=(0.3, 0.2))
+    shift = np.array([0.07, -0.12, 0.0])
+    there = _scene(np.array([0.45, 0.0, 0.2]) + shift, np.array([0.5, -0.1, 0.0]) + shift,
+                   target_xy=(0.3 + shift[0], 0.2 + shift[1]))
+    higher = _scene([0.45, 0.0, 0.25], [0.5, -0.1, 0.0])
+    state = torch.zeros(1, 11)
+
+    def features(tokens, state_xy):
+        moved = state.clone()
+        moved[0, :2] = torch.tensor(state_xy)
+        return PolicyProcessor.relation_features(torch.from_numpy(tokens)[None], moved)
+
+    torch.testing.assert_close(features(here, (0.45, 0.0)), features(there, (0.52, -0.12)), atol=1e-6, rtol=0)
+    assert not torch.allclose(features(here, (0.45, 0.0)), features(higher, (0.45, 0.0)))
