@@ -30,6 +30,13 @@ TARGET_Y_RANGE_M = (-0.3, 0.3)
 GRASP_HEIGHT_M = 0.06
 """Height of the pinch point above the table in the top-down grasp (the robot world's TCP grasp height)."""
 
+START_XY_M = (0.45, 0.0)
+START_OFFSET_M = 0.04
+START_HEIGHT_RANGE_M = (0.2, 0.25)
+"""Where a demonstration starts (the pinch point above the middle of the object area, within START_OFFSET_M,
+at a height in this range) and so where the robot starts (at the middle of it): a policy's first observation
+must look like the demonstrations' first frames."""
+
 _MAX_DRAWS = 1000
 
 

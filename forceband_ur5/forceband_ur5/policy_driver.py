@@ -3,9 +3,9 @@
 Every control step sim_eval asks `action(tau, world)` at policy time tau; the ChunkExecutor (forceband_policy.
 runtime) re-plans every n_action_steps at the policy's fps, and only then does the world render its camera and
 build the observation (world/camera.py), so rendering costs one frame per re-plan. The checkpoint's actions are
-in the base frame; the world moves in the scene frame (T_base_scene from sim_scene.yaml). A PolicyError (a
-non-finite or misshapen observation or output) holds the last safe action, so nothing non-finite ever reaches the
-executor. The rollout video is the camera view at the policy's fps with the policy's view beside it and a force bar
+in the base frame, clipped into the arm's workspace box as arm_node clips them; the world moves in the scene frame
+(T_base_scene from sim_scene.yaml). A PolicyError (a non-finite or misshapen observation or output) holds the
+last safe action, so nothing non-finite ever reaches the executor. The rollout video is the camera view at the policy's fps with the policy's view beside it and a force bar
 (measured grip force, commanded f).
 """
 import pathlib
@@ -14,9 +14,12 @@ import cv2
 import numpy as np
 
 from forceband_retarget.rotations import from_r6d, to_r6d
+from forceband_ur5.arm.safety import SafetyLimits
 from forceband_ur5.plans import EndEffectorAction
 from forceband_ur5.world.camera import SimCamera
 
+WORKSPACE = SafetyLimits()
+"""The arm's workspace box (base frame); arm_node clips every target into it on the real arm, and so does this."""
 POLICY_TIME_LIMIT_S = 12.0
 """Policy time a learned rollout gets (the synthetic demonstrations take about 9 s)."""
 FORCE_BAR_MAX_N = 25.0
@@ -72,7 +75,7 @@ class PolicyDriver:
             self.policy_errors.append(f"t={tau:.2f} s: {error}")
             return self._last if self._last is not None else _hold(world)
         pose_base = np.eye(4)
-        pose_base[:3, 3] = action[0:3]
+        pose_base[:3, 3] = np.clip(action[0:3], WORKSPACE.workspace_min_m, WORKSPACE.workspace_max_m)
         pose_base[:3, :3] = from_r6d(action[3:9])
         pose = self.T_scene_base @ pose_base
         self._last = EndEffectorAction(tuple(pose[:3, 3]), tuple(to_r6d(pose[:3, :3])), float(action[9]),

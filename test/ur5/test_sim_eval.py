@@ -9,6 +9,7 @@ import pytest
 
 from forceband_driver.objects import OBJECTS
 from forceband_ur5.sim_eval import run_trial, squeeze_verdict
+from forceband_ur5.world.gripper import STROKE_MM
 from forceband_ur5.world.scene import NOMINAL_PLACEMENT, PickPlaceWorld, TrialConditions
 
 
@@ -25,7 +26,7 @@ def _lift(name, force_n, mu):
     """Close on the object to a fixed force, then lift 10 cm at the arm's acceleration limit."""
     obj = OBJECTS[name]
     world = PickPlaceWorld(obj, TrialConditions(mu=mu, stiffness_scale=1.0), np.random.default_rng(0),
-                           start_position_m=(*NOMINAL_PLACEMENT.object_xy, 0.06))
+                           start_position_m=(*NOMINAL_PLACEMENT.object_xy, 0.06), start_aperture_mm=STROKE_MM)
     from forceband_ur5.world.gripper import GripperCommand
     world.gripper.command(GripperCommand(obj.contact_width_mm + 10, 150, 235))
     for _ in range(200):

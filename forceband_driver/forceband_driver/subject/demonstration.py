@@ -31,7 +31,8 @@ from forceband_driver.subject import constants as k
 from forceband_driver.subject.hand import PinchHand
 from forceband_driver.subject.scripts import Episode, _fluctuation, _FORCE_TREMOR_SOS, _FORCE_WOBBLE_SOS, min_jerk
 from forceband_driver.subject.session import _Engine
-from forceband_driver.task import GRASP_HEIGHT_M, Placement, draw_placement
+from forceband_driver.task import (GRASP_HEIGHT_M, START_HEIGHT_RANGE_M, START_OFFSET_M, START_XY_M, Placement,
+                                   draw_placement)
 
 ACTION, GESTURE = "pick_and_place", "2_finger"
 """The subject's action and gesture categories a demonstration belongs to (session metadata)."""
@@ -55,10 +56,6 @@ PRESHAPE_CLEARANCE_M = 0.015
 LEAD_IN_S, TAIL_S = (0.4, 0.8), (0.3, 0.6)
 TEMPO_RANGE = (0.9, 1.15)
 """Per-demonstration time scale of all phases (people repeat a task at slightly different speeds)."""
-START_OFFSET_M = 0.04
-START_HEIGHT_M = (0.2, 0.25)
-"""The pinch point starts above the middle of the object area, within START_OFFSET_M, at this height."""
-START_POSITION_M = (0.45, 0.0)
 
 # --- human variability --------------------------------------------------------------------------------------
 FORCE_VARIABILITY = 0.08
@@ -213,8 +210,8 @@ def simulate_demonstration(user, object_name, seed=0, layout="anatomical", mains
     across = np.array([-np.sin(yaw), np.cos(yaw)])
     grasp_xy = np.asarray(placement.object_xy) + grip_offset * across
     place_xy = np.asarray(placement.target_xy) + grip_offset * across
-    start_xy = np.asarray(START_POSITION_M) + rng.uniform(-START_OFFSET_M, START_OFFSET_M, 2)
-    start_z = rng.uniform(*START_HEIGHT_M)
+    start_xy = np.asarray(START_XY_M) + rng.uniform(-START_OFFSET_M, START_OFFSET_M, 2)
+    start_z = rng.uniform(*START_HEIGHT_RANGE_M)
     preshape = obj.contact_width_mm / 1000.0 + PRESHAPE_CLEARANCE_M + rng.normal(0.0, 0.002)
     contact_gap = obj.contact_width_mm / 1000.0
     path = _Timeline()

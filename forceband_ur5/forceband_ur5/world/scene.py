@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from forceband_driver.objects import GraspObject
-from forceband_driver.task import GRASP_HEIGHT_M, Placement, table_pose
+from forceband_driver.subject.constants import REST_APERTURE_M
+from forceband_driver.task import GRASP_HEIGHT_M, START_HEIGHT_RANGE_M, START_XY_M, Placement, table_pose
 from forceband_ur5.world.gripper import GripperModel
 from forceband_ur5.world.tcp import KinematicTcp
 
@@ -54,8 +55,13 @@ JAW_AXIS = 0
 YAW_TOLERANCE_RAD = np.radians(15.0)
 """The open jaws clear an object turned by a up to the angle where its footprint across the jaws,
 w cos a + d sin a, eats the ~15 mm pre-shape clearance: ~15 deg for the 40-70 mm deep Table-2 objects."""
-HOME_POSITION_M = (0.45, 0.0, 0.25)
-"""Where every trial starts: above the middle of the object range (task.OBJECT_X_RANGE_M, OBJECT_Y_RANGE_M)."""
+HOME_POSITION_M = (*START_XY_M, sum(START_HEIGHT_RANGE_M) / 2)
+"""Where every trial starts: where the demonstrations start (task.START_XY_M), above the middle of the object
+range."""
+START_APERTURE_MM = 1000.0 * REST_APERTURE_M
+"""The jaws start at the demonstrator's resting hand opening, not fully open: a learned policy reads g = 1 as
+the wide pre-shape a hand makes just before it closes on an object, so a fully open start looks like the moment
+of the grasp to it (measured: its first chunk then dived to the table and asked for grip force within 0.2 s)."""
 TRACKER_BIAS_SIGMA_M = 0.003
 TRACKER_YAW_BIAS_SIGMA_RAD = np.radians(1.5)
 TRACKER_JITTER_SIGMA_M = 0.001
@@ -92,7 +98,8 @@ class TrialConditions:
 
 class PickPlaceWorld:
     def __init__(self, obj: GraspObject, conditions: TrialConditions, rng: np.random.Generator,
-                 placement: Placement = NOMINAL_PLACEMENT, start_position_m=HOME_POSITION_M):
+                 placement: Placement = NOMINAL_PLACEMENT, start_position_m=HOME_POSITION_M,
+                 start_aperture_mm: float = START_APERTURE_MM):
         self.obj = obj
         self.conditions = conditions
         self.rng = rng
@@ -102,7 +109,7 @@ class PickPlaceWorld:
         self.target_xy = np.array(placement.target_xy, dtype=float)
         self.object_z = 0.0
         self.tcp = KinematicTcp(start_position_m)
-        self.gripper = GripperModel()
+        self.gripper = GripperModel(start_aperture_mm)
         self.time_s = 0.0
         self.engaged = False
         self.released = False
