@@ -11,8 +11,10 @@ from forceband_emg2force.variants import VARIANT_KEYS
 
 
 def _fail(command: str, error) -> int:
+    """Bad input (a missing or unfit checkpoint, an unreadable dataset or bag): one line, exit code 2 as every
+    other forceband command."""
     print(f"forceband {command}: {error}", file=sys.stderr)
-    return 1
+    return 2
 
 
 def _show_warnings(command: str):

@@ -41,12 +41,14 @@ def test_train_calibrate_evaluate_label_from_the_command_line(tiny_dataset, tmp_
     assert "/forceband/finger_forces" in result.stdout
 
 
-def test_user_errors_are_one_clear_line_and_exit_1(tiny_dataset, tmp_path):
+def test_user_errors_are_one_clear_line_and_exit_2(tiny_dataset, tmp_path):
     result = _run("train", "--data", tmp_path / "nowhere", "--out", tmp_path / "m.pt", "--baseline")
-    assert result.returncode == 1
+    assert result.returncode == 2
     assert "does not exist" in result.stderr and "Traceback" not in result.stderr
     result = _run("evaluate", "--model", tmp_path / "missing.pt", "--data", tiny_dataset)
-    assert result.returncode == 1
+    assert result.returncode == 2
+    result = _run("label", tmp_path / "no_bag", tmp_path / "labeled", "--model", tmp_path / "missing.pt", "--quiet")
+    assert result.returncode == 2
     assert "forceband train" in result.stderr and "Traceback" not in result.stderr
 
 
