@@ -36,6 +36,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from forceband_policy.configuration import ACTION_DIM, CNN_STEM_STRIDE, COMPONENT_COLUMNS, ConfigError, PolicyConfig
+from forceband_policy.processor import relation_dim
 
 TIME_MIN_PERIOD = 4e-3
 TIME_MAX_PERIOD = 4.0
@@ -115,9 +116,9 @@ class FlowMatchingPolicy(nn.Module):
         self.image_position = nn.Parameter(torch.randn(1, cells, d) * 0.02)
         self.token_embedding = nn.Sequential(nn.Linear(token_dim, d), nn.GELU(), nn.Linear(d, d))
         self.state_embedding = nn.Sequential(nn.Linear(ACTION_DIM, d), nn.GELU(), nn.Linear(d, d))
-        relation_dim = num_tokens * token_dim + ACTION_DIM   # PolicyProcessor.relation_features
-        self.relation_embedding = nn.Sequential(nn.Linear(relation_dim, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
-        self.chunk_prior = nn.Sequential(nn.Linear(relation_dim, 4 * d), nn.GELU(), nn.Linear(4 * d, 4 * d), nn.GELU(),
+        width = relation_dim(num_tokens, token_dim)
+        self.relation_embedding = nn.Sequential(nn.Linear(width, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
+        self.chunk_prior = nn.Sequential(nn.Linear(width, 4 * d), nn.GELU(), nn.Linear(4 * d, 4 * d), nn.GELU(),
                                          nn.Linear(4 * d, config.chunk_size * ACTION_DIM))
         self.prior_embedding = nn.Linear(ACTION_DIM, d)
         self.modality = nn.Parameter(torch.randn(4, d) * 0.02)

@@ -41,6 +41,14 @@ TOKEN_FORCE_COLUMN = TOKEN_LAYOUT["columns"]["force_n"][0]
 _POSITION_START = TOKEN_LAYOUT["columns"]["entity_position"][0]
 TOKEN_PLANAR = slice(_POSITION_START, _POSITION_START + 2)
 """Token columns of an entity's position in the table plane (scene x, y)."""
+FINE_OFFSET_SCALE_M = 0.02
+"""Scale of the fine relation features tanh(offset / scale): resolution where the jaws need it, within a few
+centimetres of the object or the target, which range-normalised offsets over the whole table lack."""
+
+
+def relation_dim(num_tokens: int, token_dim: int) -> int:
+    """Width of PolicyProcessor.relation_features."""
+    return num_tokens * token_dim + ACTION_DIM + 2 * (num_tokens - 1)
 
 
 def action_scaled_columns() -> list:
@@ -91,8 +99,8 @@ class PolicyProcessor(nn.Module):
         self.tokens = RangeNormaliser((num_tokens, self.token_dim), token_scaled_columns())
         self.state = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
         self.action = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
-        relation_dim = num_tokens * self.token_dim + ACTION_DIM
-        self.relation = RangeNormaliser((relation_dim,), range(relation_dim))
+        width = relation_dim(num_tokens, self.token_dim)
+        self.relation = RangeNormaliser((width,), range(width))
         mean, std = IMAGE_STATISTICS[config.encoder]
         self.register_buffer("image_mean", torch.tensor(mean).view(1, 3, 1, 1))
         self.register_buffer("image_std", torch.tensor(std).view(1, 3, 1, 1))
@@ -110,16 +118,18 @@ class PolicyProcessor(nn.Module):
 
     @staticmethod
     def relation_features(tokens, state):
-        """(B, T, D) tokens, (B, 11) state -> (B, T * D + 11): the observation with every row's table-plane
-        position taken relative to the hand's and the state's x, y dropped, so the chunk prior sees the same
+        """(B, T, D) tokens, (B, 11) state -> (B, relation_dim): the observation with every row's table-plane
+        position taken relative to the hand's and the state's x, y dropped, then each entity's planar offset
+        once more at fine scale (tanh(offset / FINE_OFFSET_SCALE_M)), so the chunk prior sees the same
         input for the same hand-object-target arrangement anywhere on the table. It cannot learn the map from
         each demonstrated placement to its grasp point (15 placements per object are too few to pin it down),
         only the map from relations to motion, which holds on placements never demonstrated."""
         tokens = tokens.clone()
         tokens[..., TOKEN_PLANAR] = tokens[..., TOKEN_PLANAR] - tokens[..., :1, TOKEN_PLANAR]
+        fine = torch.tanh(tokens[..., 1:, TOKEN_PLANAR] / FINE_OFFSET_SCALE_M).flatten(-2)
         state = state.clone()
         state[..., 0:2] = 0.0
-        return torch.cat([tokens.flatten(-2), state.to(tokens.dtype)], dim=-1)
+        return torch.cat([tokens.flatten(-2), state.to(tokens.dtype), fine], dim=-1)
 
     def to_action_frame(self, action, state):
         """Raw actions (..., 11) -> the frame the flow works in: positions minus the chunk's starting state
@@ -153,7 +163,7 @@ class PolicyProcessor(nn.Module):
             state = state.clone()
             state[..., FORCE] = 0.0
             relation = relation.clone()
-            relation[..., [TOKEN_FORCE_COLUMN, relation.shape[-1] - ACTION_DIM + FORCE]] = 0.0
+            relation[..., [TOKEN_FORCE_COLUMN, self.num_tokens * self.token_dim + FORCE]] = 0.0
         return {"image": (image - self.image_mean) / self.image_std, "tokens": tokens, "state": state,
                 "relation": relation}
 
