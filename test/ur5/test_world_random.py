@@ -86,3 +86,20 @@ def test_a_held_object_turns_and_travels_with_the_gripper():
     rollout(world, PlanDriver("force", world), "force", "force", 2, keep_trace=False)
     assert np.linalg.norm(world.object_xy - world.target_xy) <= 0.03
     assert abs(world.object_yaw - world.placement.object_yaw) < np.radians(5), "carried without turning"
+
+
+def test_the_robot_starts_where_and_as_the_demonstrations_start():
+    """A policy's first observation must look like a demonstration's first frame: the TCP inside the spread of
+    the demonstrations' starting pinch points and the jaws at their starting opening (not fully open)."""
+    from forceband_driver.subject import UserProfile
+    from forceband_driver.subject.demonstration import simulate_demonstration
+
+    user = UserProfile.from_seed(3)
+    starts = [simulate_demonstration(user, name, seed=seed) for name, seed in (("ketchup", 0), ("face_wash", 1),
+                                                                              ("mustard", 2), ("chips", 3))]
+    positions = np.array([d.pinch_pose_scene[0][:3, 3] for d in starts])
+    openings_mm = np.array([1000 * d.aperture_m[0] for d in starts])
+    world = make_world("ketchup", 0)
+    assert np.abs(positions[:, :2] - world.tcp.position[:2]).max() <= task.START_OFFSET_M + 1e-9
+    assert positions[:, 2].min() - 0.03 <= world.tcp.position[2] <= positions[:, 2].max() + 0.03
+    np.testing.assert_allclose(world.gripper.aperture_mm, openings_mm, atol=1.0)
