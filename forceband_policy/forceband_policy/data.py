@@ -11,6 +11,7 @@ import torch
 from torch.nn import functional as F
 
 from forceband_retarget.episodes import IMAGE_KEY
+from forceband_retarget.rotations import from_r6d
 from forceband_retarget.tokens import TOKEN_LAYOUT
 
 from forceband_policy.configuration import ACTION_DIM, POSITION, PolicyConfig
@@ -94,7 +95,6 @@ class Frames:
         steps = np.minimum(steps, self.episode_end[index][:, None] - 1)
         return self.action[steps], inside & self.valid[steps]
 
-
     def chunk_steps(self, chunk_size: int):
         """Every unmasked step of every training chunk: (actions (M, 11), the state each chunk starts from
         (M, 11)), what the action normalisation is fitted on."""
@@ -105,14 +105,13 @@ class Frames:
 
 
 class ChunkSampler:
-    """Deterministic batches of (images, tokens, state, chunk, mask) as torch tensors, with the approach
-    perturbation of `perturb_approach` (training only)."""
+    """Deterministic training batches of (images, tokens, state, chunk, mask) as torch tensors, the approach
+    perturbation (`perturb_approach`) applied."""
 
-    def __init__(self, frames: Frames, config: PolicyConfig, augment: bool = True):
+    def __init__(self, frames: Frames, config: PolicyConfig):
         self.frames = frames
         self.config = config
         self.starts = frames.starts
-        self.augment = augment
 
     def batch(self, step: int, batch_size: int, rank: int = 0) -> dict:
         rng = np.random.default_rng([self.config.seed, step, rank])
@@ -120,7 +119,7 @@ class ChunkSampler:
         action, mask = self.frames.chunk(index, self.config.chunk_size)
         f = self.frames
         tokens, state = f.tokens[index], f.state[index]
-        if self.augment and self.config.approach_perturbation_m > 0:
+        if self.config.approach_perturbation_m > 0:
             tokens, state = perturb_approach(tokens, state, f.rotation_base_scene,
                                              self.config.approach_perturbation_m, rng)
         return {"image": torch.from_numpy(f.images[index]), "tokens": torch.from_numpy(tokens),
@@ -139,8 +138,6 @@ def perturb_approach(tokens, state, rotation_base_scene, sigma_m: float, rng):
     while the chunk's targets stay where the demonstration went. The demonstrations alone show each approach
     from one path; this shows it from around that path, which is what a closed loop needs when the arm is off
     the demonstrated path (the image is left as it is). Returns perturbed copies."""
-    from forceband_retarget.rotations import from_r6d
-
     columns = TOKEN_LAYOUT["columns"]
     position = slice(*columns["entity_position"])
     rotation = slice(*columns["entity_r6d"])

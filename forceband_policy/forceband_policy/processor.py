@@ -5,8 +5,9 @@ The statistics are buffers of `PolicyProcessor`, so they live in the checkpoint'
 weights (diffusion_policy's normalizer habit): a checkpoint needs nothing beside it.
 
 Conventions (diffusion_policy's for pose actions): positions, absolute or relative to the chunk's observed start
-(config.action_positions), are range-normalised to [-1, 1] over the training chunks; r6D columns pass through (already within [-1, 1], and scaling them per column would break their
-unit length); g is range-normalised over [0, 1]; f over its observed range. Tokens: every position, scalar and
+(config.action_positions), are range-normalised to [-1, 1] over the training chunks; r6D columns pass through
+(already within [-1, 1], and scaling them per column would break their unit length); g is range-normalised over
+[0, 1]; f over its observed range. Tokens: every position, scalar and
 force column is range-normalised per token row (the hand row and each entity row have their own ranges); the
 one-hot and r6D columns pass through. A column that never changes in the data maps to 0.
 The image: uint8 RGB (B, H, W, 3) -> float (B, 3, H, W), scaled to [0, 1], then standardised with the encoder's

@@ -5,8 +5,8 @@ runtime) re-plans every n_action_steps at the policy's fps, and only then does t
 build the observation (world/camera.py), so rendering costs one frame per re-plan. The checkpoint's actions are
 in the base frame, clipped into the arm's workspace box as arm_node clips them; the world moves in the scene frame
 (T_base_scene from sim_scene.yaml). A PolicyError (a non-finite or misshapen observation or output) holds the
-last safe action, so nothing non-finite ever reaches the executor. The rollout video is the camera view at the policy's fps with the policy's view beside it and a force bar
-(measured grip force, commanded f).
+last safe action, so nothing non-finite ever reaches the executor. The rollout video is the camera view at the
+policy's fps with the policy's view beside it and a force bar (measured grip force, commanded f).
 """
 import pathlib
 

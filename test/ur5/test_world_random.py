@@ -95,8 +95,8 @@ def test_the_robot_starts_where_and_as_the_demonstrations_start():
     from forceband_driver.subject.demonstration import simulate_demonstration
 
     user = UserProfile.from_seed(3)
-    starts = [simulate_demonstration(user, name, seed=seed) for name, seed in (("ketchup", 0), ("face_wash", 1),
-                                                                              ("mustard", 2), ("chips", 3))]
+    cases = (("ketchup", 0), ("face_wash", 1), ("mustard", 2), ("chips", 3))
+    starts = [simulate_demonstration(user, name, seed=seed) for name, seed in cases]
     positions = np.array([d.pinch_pose_scene[0][:3, 3] for d in starts])
     openings_mm = np.array([1000 * d.aperture_m[0] for d in starts])
     world = make_world("ketchup", 0)
