@@ -107,7 +107,10 @@ class PolicyConfig:
 
     approach_perturbation_m: float = 0.03
     """Training only: during the approach, the observed hand is moved by up to 2x this (per axis, in the table
-    plane) while the chunk keeps the demonstrated targets (data.perturb_approach); 0 turns it off."""
+    plane) while the chunk keeps the demonstrated targets (data.perturb_approach); 0 turns it off. Measured on
+    the reduced Table-2 run (1500 steps, 20 layouts; at 0-2 successes of 20 the differences are within noise):
+    on EMG2Force's labels 0.03 gave the run's only pick-and-places (2/20); on the true forces 0 gave 1/20 and
+    0.03 0/20."""
 
     seed: int = 0
     steps: int = 6000
