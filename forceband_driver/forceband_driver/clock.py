@@ -12,6 +12,7 @@ sample is then stamped at
 three devices on one time base to well within a sample period, whatever their read jitter.
 """
 import collections
+import threading
 import time
 
 import numpy as np
@@ -159,3 +160,24 @@ class FixedRatePacer:
             time.sleep(delay)
         elif delay < -self.period_s and not self.catch_up:
             self.deadline = time.monotonic()
+
+
+class PacedLoop:
+    """Calls `tick()` once per period on FixedRatePacer deadlines in a daemon thread of its own, from
+    construction until `stop()`: a node's control or render loop kept off the rclpy executor, whose timers share
+    it with every subscription callback and jitter far more."""
+
+    def __init__(self, period_s: float, tick):
+        pacer = FixedRatePacer(period_s)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(pacer, tick), daemon=True)
+        self._thread.start()
+
+    def _run(self, pacer: FixedRatePacer, tick) -> None:
+        while not self._stop.is_set():
+            tick()
+            pacer.wait()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout=timeout_s)

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from forceband_driver.clock import MAX_DRIFT, FixedRatePacer, SampleClock
+from forceband_driver.clock import MAX_DRIFT, FixedRatePacer, PacedLoop, SampleClock
 from forceband_driver.dashboard import Dashboard
 from forceband_driver.fsr.calibration import FsrCalibration
 from forceband_driver.imu.fusion import OrientationFilter, quaternion_to_euler_deg
@@ -104,6 +104,21 @@ def test_fixed_rate_pacer_keeps_its_grid_and_restarts_after_a_stall():
     assert catching_up.deadline == pytest.approx(start + 3 * period)  # the missed ticks are run, not dropped
     with pytest.raises(ValueError, match="period"):
         FixedRatePacer(0.0)
+
+
+def test_paced_loop_ticks_in_its_own_thread_until_stopped():
+    import threading
+
+    ticks = []
+    loop = PacedLoop(0.02, lambda: ticks.append(threading.current_thread()))
+    time.sleep(0.3)
+    loop.stop()
+    count = len(ticks)
+    assert count >= 5 and all(t is not threading.current_thread() for t in ticks)
+    time.sleep(0.1)
+    assert len(ticks) == count, "no tick after stop()"
+    with pytest.raises(ValueError, match="period"):
+        PacedLoop(0.0, lambda: None)
 
 
 def test_dashboard_shows_rms_orientation_forces_and_losses():

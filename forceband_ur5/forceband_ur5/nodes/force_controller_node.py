@@ -1,12 +1,11 @@
 """force_controller_node: the pre-grasp + force-PD controller (controller.py) at rate_hz. Inputs: the policy's
 EndEffectorAction (g, f), GripForce, GripperState. Outputs: GripperCommand and ForceControllerState, whose
 policy_paused field is the pause/resume handshake with the policy."""
-import threading
 from dataclasses import fields
 
 from rclpy.node import Node
 
-from forceband_driver.clock import FixedRatePacer
+from forceband_driver.clock import PacedLoop
 from forceband_driver.ros_common import (LATEST_QOS, ParameterError, ParameterSpec, declare_parameters, positive,
                                          run_node)
 from forceband_driver.schema import TOPIC_EE_ACTION, TOPIC_FORCE_CONTROLLER_STATE
@@ -48,22 +47,12 @@ class ForceControllerNode(Node):
         self.create_subscription(EndEffectorAction, TOPIC_EE_ACTION, self._on_action, LATEST_QOS)
         self.create_subscription(GripForce, TOPIC_GRIP_FORCE, self._on_force, LATEST_QOS)
         self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, LATEST_QOS)
-        self._period = 1.0 / p["rate_hz"]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        """The control loop runs in its own thread on absolute deadlines: an rclpy timer shares the
-        executor with every subscription callback and jitters far more at 500 Hz."""
-        pacer = FixedRatePacer(self._period)
-        while not self._stop.is_set():
-            self._tick()
-            pacer.wait()
+        # The control loop runs in its own thread on absolute deadlines: an rclpy timer shares the
+        # executor with every subscription callback and jitters far more at 500 Hz.
+        self._control_loop = PacedLoop(1.0 / p["rate_hz"], self._tick)
 
     def destroy_node(self):
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._control_loop.stop()
         return super().destroy_node()
 
     def _on_action(self, msg):

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CompressedImage
 
-from forceband_driver.clock import FixedRatePacer
+from forceband_driver.clock import PacedLoop
 from forceband_driver.objects import OBJECTS
 from forceband_driver.ros_common import LATEST_QOS, ParameterSpec, declare_parameters, positive, run_node
 from forceband_driver.schema import (CONTACT_THRESHOLD_N, FRAME_CAMERA, TOPIC_CAMERA, TOPIC_GRIP_FORCE,
@@ -65,23 +65,13 @@ class SimSceneNode(Node):
         self.create_subscription(PoseStamped, TOPIC_TCP_POSE, self._on_pose, LATEST_QOS)
         self.create_subscription(GripperState, TOPIC_GRIPPER_STATE, self._on_gripper, LATEST_QOS)
         self.create_subscription(GripForce, TOPIC_GRIP_FORCE, self._on_force, LATEST_QOS)
-        self._period = 1.0 / p["rate_hz"]
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        """Rendering takes tens of milliseconds: in its own thread it never delays the executor's control
-        callbacks (the fingertip force the controller must see within 0.1 s)."""
-        pacer = FixedRatePacer(self._period)
-        while not self._stop.is_set():
-            self._tick()
-            pacer.wait()
+        # Rendering takes tens of milliseconds: in its own thread it never delays the executor's control
+        # callbacks (the fingertip force the controller must see within 0.1 s).
+        self._render_loop = PacedLoop(1.0 / p["rate_hz"], self._tick)
 
     def destroy_node(self):
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._render_loop.stop()
         return super().destroy_node()
 
     def _on_pose(self, msg: PoseStamped) -> None:
