@@ -151,7 +151,8 @@ class FlowMatchingPolicy(nn.Module):
 
     def encode(self, observation: dict):
         """Preprocessed observation (PolicyProcessor.preprocess) -> (conditioning tokens (B, N, d), the chunk
-        prior (B, K, 11), normalised)."""
+        prior (B, K, 11), normalised, and what every decoder query adds for it (B, K, d): the prior's step and
+        the relation token, computed once for all flow steps)."""
         image = self.image_encoder(observation["image"]) + self.image_position + self.modality[0]
         tokens = self.token_embedding(observation["tokens"]) + self.modality[1]
         state = self.state_embedding(observation["state"])[:, None, :] + self.modality[2]
@@ -160,18 +161,18 @@ class FlowMatchingPolicy(nn.Module):
         if self.context is not None:
             context = self.context(context)
         prior = self.chunk_prior(observation["relation"]).view(-1, self.config.chunk_size, ACTION_DIM)
-        return context, prior
+        query_condition = self.prior_embedding(prior.detach()) + context[:, -1:, :]
+        return context, prior, query_condition
 
     def velocity(self, conditioning, x_t, t):
         """v(x_t, t | conditioning): (B, K, 11) noisy chunk, (B,) times -> (B, K, 11). The decoder predicts the
         clean chunk as prior + correction; the velocity follows from it (see the module docstring)."""
-        context, prior = conditioning
-        prior = prior.detach()
+        context, prior, query_condition = conditioning
         steps = x_t.shape[1]
         time = sinusoidal_time_embedding(t, self.config.d_model)[:, None, :].expand(-1, steps, -1)
         queries = self.action_time_mlp(torch.cat([self.action_embedding(x_t), time], dim=-1))
-        queries = queries + self.step_position[:, :steps] + self.prior_embedding(prior) + context[:, -1:, :]
-        chunk = prior + self.correction_head(self.decoder(queries, context))
+        queries = queries + self.step_position[:, :steps] + query_condition[:, :steps]
+        chunk = prior.detach()[:, :steps] + self.correction_head(self.decoder(queries, context))
         return (x_t - chunk) / t.clamp_min(self.config.velocity_t_min)[:, None, None]
 
     def sample_time(self, batch: int, device):

@@ -135,17 +135,16 @@ class PolicyProcessor(nn.Module):
     def to_action_frame(self, action, state):
         """Raw actions (..., 11) -> the frame the flow works in: positions minus the chunk's starting state
         position (state (..., 11), broadcast over the chunk's steps) when they are relative."""
-        if self.config.action_positions == "absolute":
-            return action
-        action = action.clone()
-        action[..., POSITION] = action[..., POSITION] - state[..., POSITION].to(action.dtype)
-        return action
+        return self._shift_positions(action, state, -1.0)
 
     def from_action_frame(self, action, state):
+        return self._shift_positions(action, state, 1.0)
+
+    def _shift_positions(self, action, state, sign: float):
         if self.config.action_positions == "absolute":
             return action
         action = action.clone()
-        action[..., POSITION] = action[..., POSITION] + state[..., POSITION].to(action.dtype)
+        action[..., POSITION] = action[..., POSITION] + sign * state[..., POSITION].to(action.dtype)
         return action
 
     def preprocess(self, image, tokens, state, augment=None) -> dict:
