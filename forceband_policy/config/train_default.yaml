@@ -3,6 +3,7 @@
 variant: force             # force | continuous | binary (the --variant flag overrides it)
 chunk_size: 50             # K action steps per chunk (5 s at 10 fps)
 n_action_steps: 10         # executed before re-planning (1 s at 10 fps)
+history_steps: 10          # the state this many frames earlier is an input too (0 = none)
 action_positions: object   # chunk positions as offsets from the tracked object at its start (or relative, absolute)
 image_height: 96
 image_width: 128
@@ -28,7 +29,9 @@ loss_weight_prior: 1.0     # the chunk prior's own regression loss
 force_observation: null    # null: the variant decides (force: yes, baselines: no); false = no-force ablation
 binary_threshold: 0.5      # binary variant: g above this is open
 turn_augmentation_deg: 180.0    # each sample's scene turned about the object by up to this (training only)
+lead_in_motion_m: 0.01     # samples start once the demonstrated hand starts moving (training only; 0 = every frame)
 approach_perturbation_m: 0.03  # the observed hand moved around the approach path (training only)
+carry_perturbation_m: 0.03     # ... and hand with object around the carry (training only)
 augment: true              # image shifts and colour jitter in training
 shift_px: 4
 brightness: 0.2

@@ -13,9 +13,10 @@ from forceband_policy.configuration import ConfigError, PolicyConfig
 from forceband_policy.model import FlowMatchingPolicy
 from forceband_policy.processor import PolicyProcessor
 
-FORMAT = "forceband-policy/3"
-"""3: the training episodes' T_base_scene rotation among the processor's buffers (object-relative chunks, the
-scene check); 2: relative chunk positions and the relation token. Older checkpoints are refused."""
+FORMAT = "forceband-policy/4"
+"""4: the earlier state among the inputs (config.history_steps: the relation features' width); 3: the training
+episodes' T_base_scene rotation among the processor's buffers (object-relative chunks, the scene check); 2:
+relative chunk positions and the relation token. Older checkpoints are refused."""
 
 
 class CheckpointError(ValueError):
@@ -33,14 +34,16 @@ class Policy(torch.nn.Module):
 
     def forward(self, batch: dict, augment=None):
         """Training loss of a raw batch (ChunkSampler.batch): (loss, {component: loss})."""
-        observation = self.processor.preprocess(batch["image"], batch["tokens"], batch["state"], augment)
+        observation = self.processor.preprocess(batch["image"], batch["tokens"], batch["state"], batch["past_state"],
+                                                augment)
         targets = self.processor.action_targets(batch["action"], batch["tokens"], batch["state"])
         return self.network(observation, targets, batch["mask"])
 
     @torch.no_grad()
-    def predict(self, image, tokens, state, noise):
-        """Raw observation tensors (B, ...) and noise (B, K, 11) -> raw action chunks (B, K, 11)."""
-        observation = self.processor.preprocess(image, tokens, state)
+    def predict(self, image, tokens, state, past_state, noise):
+        """Raw observation tensors (B, ...), the states history_steps earlier (B, 11) and noise (B, K, 11) -> raw
+        action chunks (B, K, 11)."""
+        observation = self.processor.preprocess(image, tokens, state, past_state)
         return self.processor.postprocess(self.network.sample(observation, noise), tokens, state)
 
 

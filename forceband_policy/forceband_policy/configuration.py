@@ -45,6 +45,16 @@ class PolicyConfig:
     chunk is consistent (fewer switches between modes of the action distribution than re-planning every
     step); inference (~20 ms) is far inside that second, and the force controller closes the fast loop."""
 
+    history_steps: int = 10
+    """The state observed this many frames earlier (at the previous re-plan with the default n_action_steps) is
+    an input beside the current one: how far the hand moved over that second, and the grip and force it had
+    (PolicyProcessor.relation_features). A single frame cannot tell a hand at rest from one passing through the
+    same point at speed, nor a held object before its squeeze from one after it; sampled from both, a policy
+    blends their futures. A multiple of n_action_steps, so that it is the observation of an earlier re-plan;
+    0 = the current frame only. Measured on the reduced Table-2 true-force set (30 demonstrations,
+    table2_small_policy.yaml, 1500 steps, 40 sim-eval layouts, lead-in skipped): 29 of 40 trials gripped the
+    object with it (7 placed), 20 without (7 placed) (forceband_policy/README.md)."""
+
     action_positions: str = "object"
     """object: a chunk's positions are offsets from the tracked object observed at its start
     (PolicyProcessor.action_origin), so the grasp point is near one point whatever the placement; relative:
@@ -115,12 +125,23 @@ class PolicyConfig:
     40 sim-eval layouts): 4 pick-and-places and 10 missed grasps with +-180 deg against 1 and 18 without. A plain
     MLP on the relation features, tested on 16 demonstrations of unseen placements: carry chunks 23 mm off the
     demonstration at 0.5 s with it, 36 mm without (forceband_policy/README.md)."""
+    lead_in_motion_m: float = 0.01
+    """Training samples start no earlier than one frame before the demonstrated hand has moved this far from
+    where its episode starts (data.Frames.sample_starts); 0 keeps every frame. A person waits a moment before
+    reaching, and the state cannot say how long it has waited: sampled from the lead-in, a policy at the start
+    pose learns "wait, then go", re-plans from the same state and waits again (OpenVLA filters such no-op
+    actions at episode starts for the same reason). Measured re-planning every 3 steps (40 layouts): 37 trials
+    never gripped without it, 16 with it."""
     approach_perturbation_m: float = 0.03
     """Training only: during the approach, the observed hand is moved by up to 2x this (per axis, in the table
-    plane) while the chunk keeps the demonstrated targets (data.perturb_approach); 0 turns it off. Measured on
-    the reduced Table-2 run (1500 steps, 20 layouts; at 0-2 successes of 20 the differences are within noise):
+    plane) while the chunk keeps the demonstrated targets (processor.perturb_approach); 0 turns it off. Measured
+    on the reduced Table-2 run (1500 steps, 20 layouts; at 0-2 successes of 20 the differences are within noise):
     on EMG2Force's labels 0.03 gave the run's only pick-and-places (2/20); on the true forces 0 gave 1/20 and
     0.03 0/20."""
+    carry_perturbation_m: float = 0.03
+    """Training only: while the object is lifted, the observed hand and object are moved together by up to 2x
+    this per axis (never below the table) while the chunk keeps the demonstrated targets
+    (processor.perturb_carry); 0 turns it off."""
 
     seed: int = 0
     steps: int = 6000
@@ -181,6 +202,12 @@ class PolicyConfig:
         need(self.shift_px >= 0, f"shift_px={self.shift_px}: must be >= 0")
         need(0 <= self.turn_augmentation_deg <= 180,
              f"turn_augmentation_deg={self.turn_augmentation_deg}: must be within [0, 180]")
+        need(self.history_steps == 0 or (self.history_steps > 0 and self.n_action_steps >= 1
+                                          and self.history_steps % self.n_action_steps == 0),
+             f"history_steps={self.history_steps}: must be 0 or a multiple of n_action_steps={self.n_action_steps} "
+             "(the earlier observation is an earlier re-plan's)")
+        need(self.lead_in_motion_m >= 0, f"lead_in_motion_m={self.lead_in_motion_m}: must be >= 0")
+        need(self.carry_perturbation_m >= 0, f"carry_perturbation_m={self.carry_perturbation_m}: must be >= 0")
         need(self.approach_perturbation_m >= 0, f"approach_perturbation_m={self.approach_perturbation_m}: must be >= 0")
         need(all(0 <= v < 1 for v in (self.brightness, self.contrast, self.saturation)),
              "brightness, contrast and saturation jitter must be within [0, 1)")

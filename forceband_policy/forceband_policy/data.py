@@ -11,11 +11,9 @@ import torch
 from torch.nn import functional as F
 
 from forceband_retarget.episodes import IMAGE_KEY
-from forceband_retarget.rotations import from_r6d
-from forceband_retarget.tokens import TOKEN_LAYOUT
 
 from forceband_policy.configuration import ACTION_DIM, POSITION, PolicyConfig
-from forceband_policy.processor import OBJECT_ROW, TOKEN_POSITION, TOKEN_R6D, turn_about_object
+from forceband_policy.processor import perturb_state, turn_about_object
 
 
 class EpisodeDataError(ValueError):
@@ -89,6 +87,45 @@ class Frames:
     def starts(self) -> np.ndarray:
         return np.flatnonzero(self.valid)
 
+    @property
+    def episode_begin(self) -> np.ndarray:
+        """(N,) the index of the first frame of each frame's episode."""
+        ends = np.unique(self.episode_end)
+        return np.concatenate([[0], ends])[np.searchsorted(ends, self.episode_end)]
+
+    def _first_valid(self, begin: np.ndarray) -> np.ndarray:
+        """Episode begin indices -> the first valid frame of those episodes (the begin if none is valid)."""
+        frame = np.arange(len(self.valid))
+        next_valid = np.minimum.accumulate(np.where(self.valid, frame, len(frame))[::-1])[::-1]
+        return np.where(next_valid[begin] < self.episode_end[begin], next_valid[begin], begin)
+
+    def sample_starts(self, lead_in_motion_m: float) -> np.ndarray:
+        """Valid frames less each episode's idle lead-in: the frames before the one preceding the first valid
+        action this far (m) from the episode's first valid state (PolicyConfig.lead_in_motion_m)."""
+        keep = self.valid.copy()
+        if lead_in_motion_m > 0:
+            begin = self.episode_begin
+            rest = self.state[self._first_valid(begin), POSITION]
+            moving = self.valid & (np.linalg.norm(self.action[:, POSITION] - rest, axis=1) > lead_in_motion_m)
+            for start in np.unique(begin):
+                end = self.episode_end[start]
+                moved = np.flatnonzero(moving[start:end])
+                keep[start:start + max(0, (moved[0] if len(moved) else end - start) - 1)] = False
+        return np.flatnonzero(keep)
+
+    def past_index(self, index: np.ndarray, steps: int) -> np.ndarray:
+        """(B,) frames -> (B,) the frames whose state the policy sees as `steps` earlier (PolicyConfig.
+        history_steps): the newest valid frame at most `steps` before, in the same episode; where the episode
+        has none that early, its first valid frame (the hand at rest where it starts, as the robot at its
+        first re-plan, where the earlier state is the current one)."""
+        index = np.asarray(index)
+        if steps <= 0:
+            return index
+        begin = self.episode_begin[index]
+        newest_valid = np.maximum.accumulate(np.where(self.valid, np.arange(len(self.valid)), -1))
+        past = newest_valid[np.maximum(index - steps, begin)]
+        return np.where(past >= begin, past, self._first_valid(begin))
+
     def chunk(self, index: np.ndarray, chunk_size: int):
         """(B,) start frames -> (actions (B, K, 11), mask (B, K))."""
         steps = index[:, None] + np.arange(chunk_size)[None, :]
@@ -98,15 +135,15 @@ class Frames:
 
 
 class ChunkSampler:
-    """Deterministic training batches of (images, tokens, state, chunk, mask) as torch tensors, the turn
-    augmentation (processor.turn_about_object, by up to config.turn_augmentation_deg) and then the approach
-    perturbation (`perturb_approach`) applied. The image is not turned: the camera stands where it stands, so the
-    turned samples teach the network to take the scene's geometry from the tokens."""
+    """Deterministic training batches of (images, tokens, state, past state, chunk, mask) as torch tensors, the
+    turn augmentation (processor.turn_about_object, by up to config.turn_augmentation_deg) and then the approach
+    and carry perturbations (processor.perturb_state) applied. The image is not turned: the camera stands where
+    it stands, so the turned samples teach the network to take the scene's geometry from the tokens."""
 
     def __init__(self, frames: Frames, config: PolicyConfig):
         self.frames = frames
         self.config = config
-        self.starts = frames.starts
+        self.starts = frames.sample_starts(config.lead_in_motion_m)
 
     def batch(self, step: int, batch_size: int, rank: int = 0) -> dict:
         rng = np.random.default_rng([self.config.seed, step, rank])
@@ -114,42 +151,15 @@ class ChunkSampler:
         action, mask = self.frames.chunk(index, self.config.chunk_size)
         f = self.frames
         tokens, state = f.tokens[index], f.state[index]
+        past_state = f.state[f.past_index(index, self.config.history_steps)]
         limit = np.radians(self.config.turn_augmentation_deg)
         if limit > 0:
-            tokens, state, action = turn_about_object(tokens, state, action, f.rotation_base_scene,
-                                                      rng.uniform(-limit, limit, len(index)))
-        if self.config.approach_perturbation_m > 0:
-            tokens, state = perturb_approach(tokens, state, f.rotation_base_scene,
-                                             self.config.approach_perturbation_m, rng)
+            tokens, state, action, past_state = turn_about_object(
+                tokens, state, action, f.rotation_base_scene, rng.uniform(-limit, limit, len(index)), past_state)
+        tokens, state, past_state = perturb_state(tokens, state, past_state, f.rotation_base_scene, self.config, rng)
         return {"image": torch.from_numpy(f.images[index]), "tokens": torch.from_numpy(tokens),
-                "state": torch.from_numpy(state), "action": torch.from_numpy(action),
-                "mask": torch.from_numpy(mask)}
-
-
-ON_TABLE_M = 0.01
-AWAY_FROM_OBJECT_M = 0.015
-
-
-def perturb_approach(tokens, state, rotation_base_scene, sigma_m: float, rng):
-    """DART-style state perturbation for frames of the approach (the object on the table, the hand more than
-    AWAY_FROM_OBJECT_M from it in the table plane): the observed hand is moved by a random planar offset
-    (sigma_m per axis, clipped at 2 sigma) in the hand token, every entity's hand-in-entity pose and the state,
-    while the chunk's targets stay where the demonstration went. The demonstrations alone show each approach
-    from one path; this shows it from around that path, which is what a closed loop needs when the arm is off
-    the demonstrated path (the image is left as it is). Returns perturbed copies."""
-    hand_in_entity = slice(*TOKEN_LAYOUT["columns"]["hand_in_entity_position"])
-    hand_xyz, object_xyz = tokens[:, 0, TOKEN_POSITION], tokens[:, OBJECT_ROW, TOKEN_POSITION]
-    approach = (object_xyz[:, 2] < ON_TABLE_M) & \
-        (np.linalg.norm(hand_xyz[:, :2] - object_xyz[:, :2], axis=1) > AWAY_FROM_OBJECT_M)
-    offset = np.zeros((len(tokens), 3))
-    offset[:, :2] = np.clip(rng.normal(0.0, sigma_m, (len(tokens), 2)), -2 * sigma_m, 2 * sigma_m)
-    offset[~approach] = 0.0
-    tokens, state = tokens.copy(), state.copy()
-    tokens[:, 0, TOKEN_POSITION] += offset
-    entity_rotation = from_r6d(tokens[:, 1:, TOKEN_R6D].astype(float))            # (B, E, 3, 3) scene
-    tokens[:, 1:, hand_in_entity] += np.einsum("beji,bj->bei", entity_rotation, offset)
-    state[:, POSITION] += offset @ np.asarray(rotation_base_scene).T
-    return tokens, state
+                "state": torch.from_numpy(state), "past_state": torch.from_numpy(past_state),
+                "action": torch.from_numpy(action), "mask": torch.from_numpy(mask)}
 
 
 def make_augmentation(config: PolicyConfig, generator: torch.Generator):

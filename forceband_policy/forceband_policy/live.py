@@ -129,11 +129,11 @@ class LivePolicy:
         return (inputs.frame.received_s, inputs.frame.value, inputs.tcp_pose_base.value, float(inputs.aperture.value),
                 float(inputs.grip_force_n.value), name, inputs.objects.value[name], inputs.objects.value[TARGET_NAME])
 
-    def _infer(self, snapshot, policy_time_s):
+    def _infer(self, snapshot, policy_time_s, past_state):
         received_s, frame, tcp, aperture, force, name, object_pose, target_pose = snapshot
         image, tokens, state = robot_observation(frame(), self.scene, tcp, aperture, force, name, object_pose,
                                                  target_pose)
-        return self.runner.predict_chunk(image, tokens, state), policy_time_s, state, received_s
+        return self.runner.predict_chunk(image, tokens, state, past_state), policy_time_s, state, received_s
 
     def _collect(self, now_s: float):
         if self._pending is None or not self._pending.done():
@@ -150,7 +150,8 @@ class LivePolicy:
 
     def _request(self):
         if self._pending is None:
-            self._pending = self._worker.submit(self._infer, self._snapshot(), self.policy_time_s)
+            self._pending = self._worker.submit(self._infer, self._snapshot(), self.policy_time_s,
+                                                self.executor.past_state(self.policy_time_s))
 
     def _hold(self, reason):
         self.reason = reason

@@ -116,7 +116,7 @@ class FlowMatchingPolicy(nn.Module):
         self.image_position = nn.Parameter(torch.randn(1, cells, d) * 0.02)
         self.token_embedding = nn.Sequential(nn.Linear(token_dim, d), nn.GELU(), nn.Linear(d, d))
         self.state_embedding = nn.Sequential(nn.Linear(ACTION_DIM, d), nn.GELU(), nn.Linear(d, d))
-        width = relation_dim(num_tokens, token_dim)
+        width = relation_dim(num_tokens, token_dim, config.history_steps > 0)
         self.relation_embedding = nn.Sequential(nn.Linear(width, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
         self.chunk_prior = nn.Sequential(nn.Linear(width, 4 * d), nn.GELU(), nn.Linear(4 * d, 4 * d), nn.GELU(),
                                          nn.Linear(4 * d, config.chunk_size * ACTION_DIM))

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from forceband_retarget.rotations import from_r6d
 from forceband_retarget.tokens import TOKEN_LAYOUT
 
 from forceband_policy.configuration import ACTION_DIM, FORCE, GRASP, POSITION, ROTATION_6D, PolicyConfig
@@ -50,14 +51,21 @@ OBJECT_ROW = 1 + TOKEN_LAYOUT["entity_kinds"][1:].index("object")
 FIT_TURNS = 9
 """Angles (evenly across the turn augmentation's range) the statistics are fitted over: 45 deg apart for the
 default +-180 deg, so a planar vector turned between two of them exceeds the fitted range by at most 8 %."""
+FIT_PERTURBED_COPIES = 3
+"""Perturbed copies (perturb_state) of the training frames per turn the statistics are fitted over, so that the
+perturbations' tails stay within the fitted ranges."""
 FINE_OFFSET_SCALE_M = 0.02
 """Scale of the fine relation features tanh(offset / scale): resolution where the jaws need it, within a few
 centimetres of the object or the target, which range-normalised offsets over the whole table lack."""
 
 
-def relation_dim(num_tokens: int, token_dim: int) -> int:
-    """Width of PolicyProcessor.relation_features."""
-    return num_tokens * token_dim + ACTION_DIM + 2 * (num_tokens - 1)
+HISTORY_COLUMNS = 5
+"""Relation columns of the earlier state (config.history_steps): the TCP's displacement since (3), its g and f."""
+
+
+def relation_dim(num_tokens: int, token_dim: int, history: bool = False) -> int:
+    """Width of PolicyProcessor.relation_features (with the earlier state's columns when `history`)."""
+    return num_tokens * token_dim + ACTION_DIM + 2 * (num_tokens - 1) + (HISTORY_COLUMNS if history else 0)
 
 
 def action_scaled_columns() -> list:
@@ -95,10 +103,11 @@ def _turn_r6d(r6d, rotation):
     return turned
 
 
-def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad):
+def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad, past_state=None):
     """The same scene turned by angle_rad (B,) about the vertical axis through each sample's tracked object:
     tokens (B, T, D) in the scene frame, states (B, 11) and action chunks (B, K, 11) in the base frame (T_base_scene
-    rotation `rotation_base_scene`) -> turned copies of the same dtypes. Every row's position and rotation turn,
+    rotation `rotation_base_scene`) -> turned copies of the same dtypes (and of the earlier states (B, 11) when
+    given, turned about the same axis). Every row's position and rotation turn,
     the hand-in-entity columns do not (both of their ends turn), g and f do not. A pick-and-place on a table is
     the same task turned about the vertical, so this is data the demonstrations imply but do not hold: 15
     placements show the carry in 15 directions, the turned copies in every direction."""
@@ -109,16 +118,86 @@ def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad):
     turn_base = np.einsum("ij,bjk,lk->bil", rotation_base_scene, turn_scene, rotation_base_scene)
     centre_scene = tokens[:, OBJECT_ROW, TOKEN_POSITION].astype(float)
     centre_base = _tracked_object_in_base(tokens.astype(float), state.astype(float), rotation_base_scene)
-    turned_tokens, turned_state, turned_action = np.array(tokens), np.array(state), np.array(action)
+    turned_tokens, turned_action = np.array(tokens), np.array(action)
     turned_tokens[..., TOKEN_POSITION] = centre_scene[:, None] + np.einsum(
         "bij,btj->bti", turn_scene, tokens[..., TOKEN_POSITION] - centre_scene[:, None])
     turned_tokens[..., TOKEN_R6D] = _turn_r6d(tokens[..., TOKEN_R6D], turn_scene[:, None])
-    turned_state[:, POSITION] = centre_base + np.einsum("bij,bj->bi", turn_base, state[:, POSITION] - centre_base)
-    turned_state[:, ROTATION_6D] = _turn_r6d(state[:, ROTATION_6D], turn_base)
     turned_action[..., POSITION] = centre_base[:, None] + np.einsum(
         "bij,bkj->bki", turn_base, action[..., POSITION] - centre_base[:, None])
     turned_action[..., ROTATION_6D] = _turn_r6d(action[..., ROTATION_6D], turn_base[:, None])
-    return turned_tokens, turned_state, turned_action
+
+    def turned_state(states):
+        states = np.array(states)
+        states[:, POSITION] = centre_base + np.einsum("bij,bj->bi", turn_base, states[:, POSITION] - centre_base)
+        states[:, ROTATION_6D] = _turn_r6d(states[:, ROTATION_6D], turn_base)
+        return states
+
+    if past_state is None:
+        return turned_tokens, turned_state(state), turned_action
+    return turned_tokens, turned_state(state), turned_action, turned_state(past_state)
+
+
+ON_TABLE_M = 0.01
+AWAY_FROM_OBJECT_M = 0.015
+
+
+def perturb_approach(tokens, state, past_state, rotation_base_scene, sigma_m: float, rng):
+    """DART-style state perturbation for frames of the approach (the object on the table, the hand more than
+    AWAY_FROM_OBJECT_M from it in the table plane): the observed hand is moved by a random planar offset
+    (sigma_m per axis, clipped at 2 sigma) in the hand token, every entity's hand-in-entity pose, the state and
+    the earlier state (an arm off the path has been off it a while), while the chunk's targets stay where the
+    demonstration went. The demonstrations alone show each approach from one path; this shows it from around
+    that path, which is what a closed loop needs when the arm is off the demonstrated path (the image is left
+    as it is). Returns perturbed copies."""
+    hand_xyz, object_xyz = tokens[:, 0, TOKEN_POSITION], tokens[:, OBJECT_ROW, TOKEN_POSITION]
+    approach = (object_xyz[:, 2] < ON_TABLE_M) & \
+        (np.linalg.norm(hand_xyz[:, :2] - object_xyz[:, :2], axis=1) > AWAY_FROM_OBJECT_M)
+    offset = np.zeros((len(tokens), 3))
+    offset[:, :2] = np.clip(rng.normal(0.0, sigma_m, (len(tokens), 2)), -2 * sigma_m, 2 * sigma_m)
+    offset[~approach] = 0.0
+    return _move_hand(tokens, state, past_state, rotation_base_scene, offset, with_object=False)
+
+
+def perturb_carry(tokens, state, past_state, rotation_base_scene, sigma_m: float, rng):
+    """The same for frames of the carry (the object lifted off the table): hand and object move together by a
+    random offset (sigma_m per axis, clipped at 2 sigma, never below the table), the target stays, and the
+    chunk's targets stay where the demonstration went. A learned carry drifts off the demonstrated one (lower,
+    slower, to one side), and from there the demonstrations alone show no way back. Returns perturbed copies."""
+    object_z = tokens[:, OBJECT_ROW, TOKEN_POSITION][:, 2]
+    offset = np.clip(rng.normal(0.0, sigma_m, (len(tokens), 3)), -2 * sigma_m, 2 * sigma_m)
+    offset[:, 2] = np.maximum(offset[:, 2], ON_TABLE_M - object_z)
+    offset[object_z <= ON_TABLE_M] = 0.0
+    return _move_hand(tokens, state, past_state, rotation_base_scene, offset, with_object=True)
+
+
+def perturb_state(tokens, state, past_state, rotation_base_scene, config, rng):
+    """Both perturbations as the config sets them (approach_perturbation_m, carry_perturbation_m)."""
+    if config.approach_perturbation_m > 0:
+        tokens, state, past_state = perturb_approach(tokens, state, past_state, rotation_base_scene,
+                                                     config.approach_perturbation_m, rng)
+    if config.carry_perturbation_m > 0:
+        tokens, state, past_state = perturb_carry(tokens, state, past_state, rotation_base_scene,
+                                                  config.carry_perturbation_m, rng)
+    return tokens, state, past_state
+
+
+def _move_hand(tokens, state, past_state, rotation_base_scene, offset, with_object: bool):
+    """Copies with the observed hand (and the held object, with_object) moved by offset (B, 3) in the scene
+    frame: token positions, the hand-in-entity poses of the entities that stay, the state and the earlier state."""
+    hand_in_entity = slice(*TOKEN_LAYOUT["columns"]["hand_in_entity_position"])
+    tokens, state, past_state = tokens.copy(), state.copy(), past_state.copy()
+    tokens[:, 0, TOKEN_POSITION] += offset
+    staying = np.ones(tokens.shape[1], dtype=bool)
+    staying[0] = False
+    if with_object:
+        tokens[:, OBJECT_ROW, TOKEN_POSITION] += offset
+        staying[OBJECT_ROW] = False
+    entity_rotation = from_r6d(tokens[:, staying, TOKEN_R6D].astype(float))          # (B, E, 3, 3) scene
+    tokens[:, staying, hand_in_entity] += np.einsum("beji,bj->bei", entity_rotation, offset)
+    offset_base = offset @ np.asarray(rotation_base_scene).T
+    state[:, POSITION] += offset_base
+    past_state[:, POSITION] += offset_base
+    return tokens, state, past_state
 
 
 class RangeNormaliser(nn.Module):
@@ -165,7 +244,7 @@ class PolicyProcessor(nn.Module):
         self.tokens = RangeNormaliser((num_tokens, self.token_dim), token_scaled_columns())
         self.state = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
         self.action = RangeNormaliser((ACTION_DIM,), action_scaled_columns())
-        width = relation_dim(num_tokens, self.token_dim)
+        width = relation_dim(num_tokens, self.token_dim, config.history_steps > 0)
         self.relation = RangeNormaliser((width,), range(width))
         self.register_buffer("rotation_base_scene", torch.eye(3))
         mean, std = IMAGE_STATISTICS[config.encoder]
@@ -173,45 +252,61 @@ class PolicyProcessor(nn.Module):
         self.register_buffer("image_std", torch.tensor(std).view(1, 3, 1, 1))
 
     def fit(self, frames, chunk_size: int):
-        """Statistics from the training frames (data.Frames): tokens and state of the valid frames, and every
+        """Statistics from the training frames (data.Frames): tokens and state of the sampled frames, and every
         unmasked chunk step's action in its chunk's action frame; T_base_scene's rotation for the object frame.
         With the turn augmentation (config.turn_augmentation_deg) they cover the frames turned by FIT_TURNS
-        angles across its range too, so a turned sample stays within the ranges the network is trained on."""
+        angles across its range too, and perturbed copies of each (perturb_state), so a turned and perturbed
+        sample stays within the ranges the network is trained on."""
         grasp_range = {GRASP: (0.0, 1.0)}
         rotation = np.asarray(frames.rotation_base_scene, dtype=float)
         self.rotation_base_scene.copy_(torch.as_tensor(rotation, dtype=torch.float32))
-        starts = frames.starts
+        starts = frames.sample_starts(self.config.lead_in_motion_m)
         chunk, mask = frames.chunk(starts, chunk_size)
+        past = frames.state[frames.past_index(starts, self.config.history_steps)]
         extent = {name: _Extent() for name in ("tokens", "state", "relation", "action")}
         limit = self.config.turn_augmentation_deg
-        for angle in np.radians(np.linspace(-limit, limit, FIT_TURNS) if limit > 0 else [0.0]):
-            tokens, state, action = turn_about_object(frames.tokens[starts], frames.state[starts], chunk, rotation,
-                                                      np.full(len(starts), angle))
-            tokens, state = torch.as_tensor(tokens), torch.as_tensor(state)
-            extent["tokens"].add(tokens.numpy())
-            extent["state"].add(state.numpy())
-            extent["relation"].add(self.relation_features(tokens, state).numpy())
-            origin = self.action_origin(tokens, state)
-            extent["action"].add(self.to_action_frame(torch.as_tensor(action), origin).numpy()[mask])
+        for turn, angle in enumerate(np.radians(np.linspace(-limit, limit, FIT_TURNS) if limit > 0 else [0.0])):
+            tokens, state, action, past_state = turn_about_object(
+                frames.tokens[starts], frames.state[starts], chunk, rotation, np.full(len(starts), angle), past)
+            rng = np.random.default_rng(turn)
+            perturbed = [perturb_state(tokens, state, past_state, rotation, self.config, rng)
+                         for _ in range(FIT_PERTURBED_COPIES)]
+            for tokens, state, past_state in [(tokens, state, past_state), *perturbed]:
+                tokens, state = torch.as_tensor(tokens), torch.as_tensor(state)
+                extent["tokens"].add(tokens.numpy())
+                extent["state"].add(state.numpy())
+                extent["relation"].add(self._relation(tokens, state, torch.as_tensor(past_state)).numpy())
+                origin = self.action_origin(tokens, state)
+                extent["action"].add(self.to_action_frame(torch.as_tensor(action), origin).numpy()[mask])
         self.tokens.fit(*extent["tokens"].range)
         self.state.fit(*extent["state"].range, grasp_range)
         self.relation.fit(*extent["relation"].range)
         self.action.fit(*extent["action"].range, grasp_range)
 
+    def _relation(self, tokens, state, past_state):
+        return self.relation_features(tokens, state, past_state if self.config.history_steps > 0 else None)
+
     @staticmethod
-    def relation_features(tokens, state):
-        """(B, T, D) tokens, (B, 11) state -> (B, relation_dim): the observation with every row's table-plane
-        position taken relative to the hand's and the state's x, y dropped, then each entity's planar offset
-        once more at fine scale (tanh(offset / FINE_OFFSET_SCALE_M)), so the chunk prior sees the same
-        input for the same hand-object-target arrangement anywhere on the table. It cannot learn the map from
-        each demonstrated placement to its grasp point (15 placements per object are too few to pin it down),
-        only the map from relations to motion, which holds on placements never demonstrated."""
+    def relation_features(tokens, state, past_state=None):
+        """(B, T, D) tokens, (B, 11) state [, (B, 11) earlier state] -> (B, relation_dim): the observation with
+        every row's table-plane position taken relative to the hand's and the state's x, y dropped, then each
+        entity's planar offset once more at fine scale (tanh(offset / FINE_OFFSET_SCALE_M)), and with an
+        earlier state the TCP's displacement since and that state's g and f (HISTORY_COLUMNS), so the chunk
+        prior sees the same input for the same hand-object-target arrangement and motion anywhere on the
+        table. It cannot learn the map from each demonstrated placement to its grasp point (15 placements per
+        object are too few to pin it down), only the map from relations to motion, which holds on placements
+        never demonstrated."""
         tokens = tokens.clone()
         tokens[..., TOKEN_PLANAR] = tokens[..., TOKEN_PLANAR] - tokens[..., :1, TOKEN_PLANAR]
         fine = torch.tanh(tokens[..., 1:, TOKEN_PLANAR] / FINE_OFFSET_SCALE_M).flatten(-2)
-        state = state.clone()
-        state[..., 0:2] = 0.0
-        return torch.cat([tokens.flatten(-2), state.to(tokens.dtype), fine], dim=-1)
+        state = state.to(tokens.dtype)
+        state_off_the_plane = state.clone()
+        state_off_the_plane[..., 0:2] = 0.0
+        columns = [tokens.flatten(-2), state_off_the_plane, fine]
+        if past_state is not None:
+            past_state = past_state.to(tokens.dtype)
+            columns += [state[..., POSITION] - past_state[..., POSITION], past_state[..., GRASP:]]
+        return torch.cat(columns, dim=-1)
 
     def action_origin(self, tokens, state):
         """(B, T, D) tokens and (B, 11) states observed at chunk starts -> (B, 3): the base-frame point the
@@ -242,14 +337,15 @@ class PolicyProcessor(nn.Module):
         action[..., POSITION] = action[..., POSITION] + sign * shift
         return action
 
-    def preprocess(self, image, tokens, state, augment=None) -> dict:
+    def preprocess(self, image, tokens, state, past_state, augment=None) -> dict:
         """THE observation transform of training and inference. image uint8 (B, H, W, 3), tokens (B, T, D),
-        state (B, 11), torch tensors -> network inputs. `augment(image01) -> image01` is training only."""
+        state and the state history_steps earlier (B, 11; unused without history), torch tensors -> network
+        inputs. `augment(image01) -> image01` is training only."""
         image = image.permute(0, 3, 1, 2).to(self.image_mean.dtype) / 255.0
         if augment is not None:
             image = augment(image)
         tokens, state = tokens.to(self.image_mean.dtype), state.to(self.image_mean.dtype)
-        relation = self.relation.normalise(self.relation_features(tokens, state))
+        relation = self.relation.normalise(self._relation(tokens, state, past_state))
         tokens = self.tokens.normalise(tokens)
         state = self.state.normalise(state)
         if not self.config.uses_force_observation:
@@ -258,7 +354,10 @@ class PolicyProcessor(nn.Module):
             state = state.clone()
             state[..., FORCE] = 0.0
             relation = relation.clone()
-            relation[..., [TOKEN_FORCE_COLUMN, self.num_tokens * self.token_dim + FORCE]] = 0.0
+            force_columns = [TOKEN_FORCE_COLUMN, self.num_tokens * self.token_dim + FORCE]
+            if self.config.history_steps > 0:
+                force_columns.append(relation.shape[-1] - 1)
+            relation[..., force_columns] = 0.0
         return {"image": (image - self.image_mean) / self.image_std, "tokens": tokens, "state": state,
                 "relation": relation}
 

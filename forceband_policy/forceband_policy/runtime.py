@@ -40,8 +40,10 @@ def orthonormalise(actions: np.ndarray) -> np.ndarray:
 class PolicyRunner:
     """A policy checkpoint ready for inference on the CPU (or `device`).
 
-    predict_chunk(image uint8 (H, W, 3), tokens (entities, 23), state (11,)) -> (K, 11) float64 actions
-    [p; r6D (orthonormal); g; f] in the base frame; raises PolicyError for a non-finite or misshapen input
+    predict_chunk(image uint8 (H, W, 3), tokens (entities, 23), state (11,), past_state (11,) or None) -> (K, 11)
+    float64 actions [p; r6D (orthonormal); g; f] in the base frame; past_state is the state observed
+    history_steps frames earlier in policy time (ChunkExecutor.past_state; None: no earlier observation yet, the
+    current state stands in for it); raises PolicyError for a non-finite or misshapen input
     and never returns a non-finite action. `variant` / `token_layout` refuse a checkpoint that does not fit
     (CheckpointError). Noise is drawn from a generator seeded with `seed`, so a run is reproducible."""
 
@@ -81,6 +83,10 @@ class PolicyRunner:
         return self.checkpoint.config.n_action_steps
 
     @property
+    def history_steps(self) -> int:
+        return self.checkpoint.config.history_steps
+
+    @property
     def objects(self) -> list:
         """Objects of the training episodes (empty when the episodes did not name them)."""
         return list(self.checkpoint.objects)
@@ -113,17 +119,20 @@ class PolicyRunner:
             raise PolicyError(f"{name} holds NaN or inf")
         return value
 
-    def predict_chunk(self, image, tokens, state) -> np.ndarray:
+    def predict_chunk(self, image, tokens, state, past_state=None) -> np.ndarray:
         import torch
 
         image = self._checked("image", image, self.image_shape, np.uint8)
         tokens = self._checked("tokens", tokens, self.token_shape).astype(np.float32)
         state = self._checked("state", state, (ACTION_DIM,)).astype(np.float32)
+        past_state = state if past_state is None else \
+            self._checked("earlier state", past_state, (ACTION_DIM,)).astype(np.float32)
         noise = torch.randn((1, self.chunk_size, ACTION_DIM), generator=self.generator, device=self.device)
         with torch.inference_mode():
             chunk = self.policy.predict(torch.from_numpy(np.ascontiguousarray(image))[None].to(self.device),
                                         torch.from_numpy(tokens)[None].to(self.device),
-                                        torch.from_numpy(state)[None].to(self.device), noise)
+                                        torch.from_numpy(state)[None].to(self.device),
+                                        torch.from_numpy(past_state)[None].to(self.device), noise)
         chunk = chunk[0].double().cpu().numpy()
         if not np.isfinite(chunk).all():
             raise PolicyError("the policy produced a non-finite action chunk")
@@ -135,14 +144,16 @@ class ChunkExecutor:
 
     needs_chunk(t): true when no chunk is loaded or n_action_steps of the newest one have passed;
     add_chunk(chunk, t0, state): a chunk predicted from the observation at policy time t0 (state = the
-    observed [p; r6D; g; f], the starting point of the first chunk); action_at(t) -> (11,) float64.
-    step(t, observe) does all three with `observe() -> (image, tokens, state)` and the runner.
+    observed [p; r6D; g; f], the starting point of the first chunk, kept as the history);
+    past_state(t): the state observed history_steps frames before t (at an earlier re-plan; None before there
+    is one); action_at(t) -> (11,) float64.
+    step(t, observe) does all of it with `observe() -> (image, tokens, state)` and the runner.
 
     temporal_ensemble_coeff (ACT): None executes the newest chunk; a value m averages every stored chunk
     that covers t with weights exp(-m * i), i = 0 for the oldest."""
 
     def __init__(self, runner=None, fps: float = None, chunk_size: int = None, n_action_steps: int = None,
-                 binary_grasp: bool = None, temporal_ensemble_coeff: float = None):
+                 binary_grasp: bool = None, temporal_ensemble_coeff: float = None, history_steps: int = None):
         self.runner = runner
         self.fps = float(fps if fps is not None else runner.fps)
         self.chunk_size = int(chunk_size if chunk_size is not None else runner.chunk_size)
@@ -153,10 +164,19 @@ class ChunkExecutor:
             raise ValueError(f"fps {self.fps} must be > 0 and n_action_steps {self.n_action_steps} within "
                              f"1..chunk_size {self.chunk_size}")
         self.temporal_ensemble_coeff = temporal_ensemble_coeff
+        self.history_s = int(history_steps if history_steps is not None else
+                             (runner.history_steps if runner is not None else 0)) / self.fps
         self._chunks = []   # (times (K + 1,), actions (K + 1, 11)) oldest first
+        self._observed = []   # (policy time, state) of the re-plans, oldest first
 
     def reset(self):
         self._chunks = []
+        self._observed = []
+
+    def past_state(self, policy_time_s: float):
+        """The state observed at the newest re-plan at least history_s before policy_time_s, or None."""
+        earlier = [state for t, state in self._observed if t <= policy_time_s - self.history_s + 1e-6]
+        return earlier[-1] if earlier else None
 
     @property
     def replan_time(self) -> float:
@@ -180,6 +200,9 @@ class ChunkExecutor:
             start = chunk[0]
         times = policy_time_s + np.arange(self.chunk_size + 1) / self.fps
         self._chunks.append((times, np.vstack([start, chunk])))
+        if state is not None:
+            self._observed.append((policy_time_s, self._checked_state(state)))
+            self._observed = [(t, s) for t, s in self._observed if t > policy_time_s - 2 * self.history_s - 1e-6]
         horizon = self.chunk_size if self.temporal_ensemble_coeff is not None else 1
         self._chunks = self._chunks[-horizon:]
 
@@ -220,5 +243,6 @@ class ChunkExecutor:
         """The action at policy_time_s, re-planning first when due: observe() -> (image, tokens, state)."""
         if self.needs_chunk(policy_time_s):
             image, tokens, state = observe()
-            self.add_chunk(self.runner.predict_chunk(image, tokens, state), policy_time_s, state)
+            self.add_chunk(self.runner.predict_chunk(image, tokens, state, self.past_state(policy_time_s)),
+                           policy_time_s, state)
         return self.action_at(policy_time_s)

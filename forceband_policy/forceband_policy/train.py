@@ -174,7 +174,7 @@ def train(frames, config: PolicyConfig, out_path, fps: int, token_layout: dict, 
         if distributed.is_main:
             if not out_path.exists():  # zero steps: still a usable (untrained) checkpoint
                 save(start_step)
-            plot_losses(log_path, png_path, f"{config.variant} policy: {len(frames.starts)} training frames")
+            plot_losses(log_path, png_path, f"{config.variant} policy: {len(sampler.starts)} training frames")
         policy.eval()
         return trained
     finally:

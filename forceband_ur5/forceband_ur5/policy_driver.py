@@ -68,7 +68,8 @@ class PolicyDriver:
             if self.executor.needs_chunk(tau):
                 observation = self.camera.observe(world, world.measured_grip_force())
                 self._last_image = observation.image
-                chunk = self.runner.predict_chunk(observation.image, observation.tokens, observation.state)
+                chunk = self.runner.predict_chunk(observation.image, observation.tokens, observation.state,
+                                                  self.executor.past_state(tau))
                 self.executor.add_chunk(chunk, tau, observation.state)
                 self.chunks += 1
             action = self.executor.action_at(tau)

@@ -26,16 +26,17 @@ def _policy(config, frames):
 def _chunk(policy, frames, index, seed=0):
     noise = torch.randn((1, policy.config.chunk_size, 11), generator=torch.Generator().manual_seed(seed))
     policy.eval()
+    past = frames.past_index(np.array([index]), policy.config.history_steps)
     chunk = policy.predict(torch.from_numpy(frames.images[index:index + 1]),
                            torch.from_numpy(frames.tokens[index:index + 1]),
-                           torch.from_numpy(frames.state[index:index + 1]), noise)
+                           torch.from_numpy(frames.state[index:index + 1]), torch.from_numpy(frames.state[past]), noise)
     policy.train()
     return chunk[0].numpy()
 
 
 def test_loss_decreases_and_the_sampler_reproduces_a_memorised_chunk(toy):
     frames = _frames(toy)
-    config = toy.tiny_config(augment=False, batch_size=8)
+    config = toy.tiny_config(augment=False, batch_size=8, carry_perturbation_m=0.0)
     policy = _policy(config, frames)
     truth, _ = frames.chunk(np.array([0]), config.chunk_size)
     before = np.abs(_chunk(policy, frames, 0) - truth[0])
@@ -92,9 +93,28 @@ def test_sampling_starts_only_on_valid_frames(toy):
     assert not np.isin(starts[:, 0], frames.state[:3, 0]).any()
 
 
+def test_samples_skip_the_idle_lead_in_and_see_the_state_history_steps_earlier_in_their_own_episode(toy):
+    rng = np.random.default_rng(3)
+    frames = Frames.from_episodes([toy.make_episode(rng, 12, invalid).columns() for invalid in ((), (6,))])
+    frames.action[:3, :3] = frames.state[:3, :3] = frames.state[0, :3]    # the hand waits 3 frames, then reaches
+    starts = frames.sample_starts(0.01)
+    assert starts[0] == 2, "from the frame whose chunk starts moving"
+    np.testing.assert_array_equal(starts[starts >= 12], frames.starts[frames.starts >= 12])
+    np.testing.assert_array_equal(frames.sample_starts(0.0), frames.starts)
+    #            4 back   invalid 4 back -> newest valid   before the episode   the previous episode is not seen
+    index = np.array([21, 22, 14, 13, 5])
+    np.testing.assert_array_equal(frames.past_index(index, 4), [17, 17, 12, 12, 1])
+    np.testing.assert_array_equal(frames.past_index(index, 0), index)
+    batch = ChunkSampler(frames, toy.tiny_config(turn_augmentation_deg=0.0, approach_perturbation_m=0.0,
+                                                  carry_perturbation_m=0.0)).batch(0, 32)
+    for state, past_state in zip(batch["state"].numpy(), batch["past_state"].numpy()):
+        same = np.flatnonzero((frames.state == state).all(axis=1))          # the idle frames share a state
+        assert (frames.state[frames.past_index(same, 4)] == past_state).all(axis=1).any()
+
+
 def test_normalisation_lives_in_the_state_dict_and_leaves_r6d_alone(toy):
     frames = _frames(toy, episodes=3)
-    policy = _policy(toy.tiny_config(turn_augmentation_deg=0.0), frames)
+    policy = _policy(toy.tiny_config(turn_augmentation_deg=0.0, carry_perturbation_m=0.0), frames)
     keys = policy.state_dict().keys()
     assert {"processor.action.centre", "processor.action.half_range", "processor.tokens.centre",
             "processor.state.centre"} <= set(keys)
@@ -118,9 +138,9 @@ def test_turned_training_samples_stay_within_the_fitted_ranges(toy):
         assert not torch.allclose(batch["action"], unturned["action"])
         torch.testing.assert_close(batch["action"][..., 9:], unturned["action"][..., 9:])    # g and f unturned
         targets = processor.action_targets(batch["action"], batch["tokens"], batch["state"])[batch["mask"]]
-        assert targets[:, :3].abs().max() <= 1.1                                    # FIT_TURNS: within 8 %
-        observation = processor.preprocess(batch["image"], batch["tokens"], batch["state"])
-        assert observation["relation"].abs().max() <= 1.1
+        assert targets[:, :3].abs().max() <= 1.2        # FIT_TURNS: within 8 %, plus the perturbations' tails
+        observation = processor.preprocess(batch["image"], batch["tokens"], batch["state"], batch["past_state"])
+        assert observation["relation"].abs().max() <= 1.2
 
 
 def test_relative_positions_are_offsets_from_the_chunk_start(toy):
@@ -187,9 +207,10 @@ def test_the_baselines_change_only_what_the_action_head_is_trained_on(toy):
     # the baselines do not see the measured force; the force policy does
     pressing = np.flatnonzero(frames.state[:, FORCE] > 1.0)[:2]
     image, tokens, state = (torch.from_numpy(a[pressing]) for a in (frames.images, frames.tokens, frames.state))
-    seen = continuous.processor.preprocess(image, tokens, state)
+    seen = continuous.processor.preprocess(image, tokens, state, state)
     assert (seen["tokens"][:, 0, -1] == 0).all() and (seen["state"][:, FORCE] == 0).all()
-    force = _policy(toy.tiny_config(variant="force"), frames).processor.preprocess(image, tokens, state)
+    assert (seen["relation"][:, -1] == 0).all(), "nor the force of the earlier state"
+    force = _policy(toy.tiny_config(variant="force"), frames).processor.preprocess(image, tokens, state, state)
     assert (force["tokens"][:, 0, -1] != 0).all() and (force["state"][:, FORCE] != 0).all()
 
 
@@ -198,6 +219,8 @@ def test_config_refuses_bad_values_with_reasons(toy, tmp_path):
         PolicyConfig(variant="gripper")
     with pytest.raises(ConfigError, match="n_action_steps=60"):
         PolicyConfig(n_action_steps=60)
+    with pytest.raises(ConfigError, match="history_steps=5: must be 0 or a multiple of n_action_steps=10"):
+        PolicyConfig(history_steps=5)
     with pytest.raises(ConfigError, match="pretrained_dir"):
         PolicyConfig(encoder="dinov3")
     (tmp_path / "bad.yaml").write_text("chunk_size: 50\nlearning_rat: 0.1\n")

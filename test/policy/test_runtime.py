@@ -97,6 +97,34 @@ def test_executor_replans_every_n_steps_on_policy_time_and_interpolates():
     assert executor.needs_chunk(0.8) and not executor.needs_chunk(0.79)
 
 
+def test_executor_remembers_the_state_observed_history_steps_earlier_on_policy_time():
+    executor = ChunkExecutor(fps=10, chunk_size=8, n_action_steps=4, history_steps=8)
+    states = {t: _chunk(10 * t)[0] for t in (0.0, 0.4, 0.8, 1.2)}
+    assert executor.past_state(0.0) is None                          # nothing earlier: the runner uses the state
+    for t, state in states.items():
+        executor.add_chunk(_chunk(0.0), t, state)
+    np.testing.assert_array_equal(executor.past_state(1.6), states[0.8])   # 0.8 s = 8 frames before 1.6 s
+    np.testing.assert_array_equal(executor.past_state(1.5), states[0.4])   # the newest at least 0.8 s before
+    executor.reset()
+    assert executor.past_state(1.6) is None
+
+
+def test_runner_takes_the_earlier_state_and_refuses_a_bad_one(trained):
+    path, frames = trained
+    runner = PolicyRunner(path)
+    assert runner.history_steps == 4
+    image, tokens, state = _observation(frames)
+    np.testing.assert_array_equal(runner.predict_chunk(image, tokens, state, state),
+                                  PolicyRunner(path).predict_chunk(image, tokens, state))
+    moved = state.copy()
+    moved[:3] -= 0.05
+    assert not np.array_equal(runner.predict_chunk(image, tokens, state, moved),
+                              PolicyRunner(path).predict_chunk(image, tokens, state))
+    moved[2] = np.nan
+    with pytest.raises(PolicyError, match="earlier state holds NaN"):
+        runner.predict_chunk(image, tokens, state, moved)
+
+
 def test_executor_step_asks_the_runner_and_binary_grasp_is_not_interpolated(trained):
     path, frames = trained
     runner = PolicyRunner(path)

@@ -52,9 +52,9 @@ def tiny_checkpoint(tmp_path_factory):
     with EpisodeWriter(folder / "episodes", fps=FPS, token_layout=TOKEN_LAYOUT, scene={}) as writer:
         for seed in range(2):
             writer.add(_oracle_episode(camera, "ketchup", seed))
-    config = PolicyConfig(chunk_size=8, n_action_steps=4, cnn_channels=[8, 16], d_model=32, heads=2, context_layers=0,
-                          decoder_layers=1, feedforward=64, dropout=0.0, batch_size=16, steps=10, warmup_steps=2,
-                          log_every=5, checkpoint_every=10, threads=1, device="cpu", flow_steps=2)
+    config = PolicyConfig(chunk_size=8, n_action_steps=4, history_steps=4, cnn_channels=[8, 16], d_model=32, heads=2,
+                          context_layers=0, decoder_layers=1, feedforward=64, dropout=0.0, batch_size=16, steps=10,
+                          warmup_steps=2, log_every=5, checkpoint_every=10, threads=1, device="cpu", flow_steps=2)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
