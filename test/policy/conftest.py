@@ -13,8 +13,8 @@ FPS = 10
 
 
 def tiny_config(**changes) -> PolicyConfig:
-    settings = dict(chunk_size=8, n_action_steps=4, history_steps=4, cnn_channels=[8, 16, 16, 16], d_model=32, heads=2,
-                    context_layers=0, decoder_layers=1, feedforward=64, dropout=0.0, batch_size=16, steps=20,
+    settings = dict(chunk_size=8, n_action_steps=4, history_steps=4, cnn_channels=[8, 16, 16, 16], d_model=32,
+                    heads=2, context_layers=0, decoder_layers=1, feedforward=64, dropout=0.0, batch_size=16, steps=20,
                     warmup_steps=5, learning_rate=3e-3, log_every=5, checkpoint_every=10, threads=1, device="cpu")
     settings.update(changes)
     return PolicyConfig(**settings)

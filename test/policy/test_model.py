@@ -29,7 +29,8 @@ def _chunk(policy, frames, index, seed=0):
     past = frames.past_index(np.array([index]), policy.config.history_steps)
     chunk = policy.predict(torch.from_numpy(frames.images[index:index + 1]),
                            torch.from_numpy(frames.tokens[index:index + 1]),
-                           torch.from_numpy(frames.state[index:index + 1]), torch.from_numpy(frames.state[past]), noise)
+                           torch.from_numpy(frames.state[index:index + 1]), torch.from_numpy(frames.state[past]),
+                           noise)
     policy.train()
     return chunk[0].numpy()
 
