@@ -4,6 +4,7 @@ A sample starts only on a valid frame. Chunk steps past the episode's end (padde
 steps on invalid frames are masked out of the loss, as LeRobot's `action_is_pad`. Batches are drawn from
 (seed, step, rank), so a resumed run draws exactly what an uninterrupted one would have.
 """
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,8 @@ class EpisodeDataError(ValueError):
 @dataclass
 class Frames:
     """Every frame of a set concatenated: images (N, H, W, 3) uint8, tokens (N, T, D), state and action
-    (N, 11), valid (N,), episode_end (N,) = the index one past the last frame of the frame's episode."""
+    (N, 11), valid (N,), episode_end (N,) = the index one past the last frame of the frame's episode. The
+    episode indices derived from valid and episode_end are computed once (they do not change after loading)."""
     images: np.ndarray
     tokens: np.ndarray
     state: np.ndarray
@@ -87,27 +89,33 @@ class Frames:
     def starts(self) -> np.ndarray:
         return np.flatnonzero(self.valid)
 
-    @property
+    @functools.cached_property
     def episode_begin(self) -> np.ndarray:
         """(N,) the index of the first frame of each frame's episode."""
         ends = np.unique(self.episode_end)
         return np.concatenate([[0], ends])[np.searchsorted(ends, self.episode_end)]
 
-    def _first_valid(self, begin: np.ndarray) -> np.ndarray:
-        """Episode begin indices -> the first valid frame of those episodes (the begin if none is valid)."""
+    @functools.cached_property
+    def episode_first_valid(self) -> np.ndarray:
+        """(N,) the first valid frame of each frame's episode (its first frame if none is valid)."""
         frame = np.arange(len(self.valid))
         next_valid = np.minimum.accumulate(np.where(self.valid, frame, len(frame))[::-1])[::-1]
-        return np.where(next_valid[begin] < self.episode_end[begin], next_valid[begin], begin)
+        begin = self.episode_begin
+        return np.where(next_valid[begin] < self.episode_end, next_valid[begin], begin)
+
+    @functools.cached_property
+    def _newest_valid(self) -> np.ndarray:
+        """(N,) the newest valid frame at or before each frame (-1 where there is none)."""
+        return np.maximum.accumulate(np.where(self.valid, np.arange(len(self.valid)), -1))
 
     def sample_starts(self, lead_in_motion_m: float) -> np.ndarray:
         """Valid frames less each episode's idle lead-in: the frames before the one preceding the first valid
         action this far (m) from the episode's first valid state (PolicyConfig.lead_in_motion_m)."""
         keep = self.valid.copy()
         if lead_in_motion_m > 0:
-            begin = self.episode_begin
-            rest = self.state[self._first_valid(begin), POSITION]
+            rest = self.state[self.episode_first_valid, POSITION]
             moving = self.valid & (np.linalg.norm(self.action[:, POSITION] - rest, axis=1) > lead_in_motion_m)
-            for start in np.unique(begin):
+            for start in np.unique(self.episode_begin):
                 end = self.episode_end[start]
                 moved = np.flatnonzero(moving[start:end])
                 keep[start:start + max(0, (moved[0] if len(moved) else end - start) - 1)] = False
@@ -122,9 +130,8 @@ class Frames:
         if steps <= 0:
             return index
         begin = self.episode_begin[index]
-        newest_valid = np.maximum.accumulate(np.where(self.valid, np.arange(len(self.valid)), -1))
-        past = newest_valid[np.maximum(index - steps, begin)]
-        return np.where(past >= begin, past, self._first_valid(begin))
+        past = self._newest_valid[np.maximum(index - steps, begin)]
+        return np.where(past >= begin, past, self.episode_first_valid[index])
 
     def chunk(self, index: np.ndarray, chunk_size: int):
         """(B,) start frames -> (actions (B, K, 11), mask (B, K))."""

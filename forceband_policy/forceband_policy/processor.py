@@ -103,11 +103,11 @@ def _turn_r6d(r6d, rotation):
     return turned
 
 
-def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad, past_state=None):
+def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad, past_state):
     """The same scene turned by angle_rad (B,) about the vertical axis through each sample's tracked object:
-    tokens (B, T, D) in the scene frame, states (B, 11) and action chunks (B, K, 11) in the base frame (T_base_scene
-    rotation `rotation_base_scene`) -> turned copies of the same dtypes (and of the earlier states (B, 11) when
-    given, turned about the same axis). Every row's position and rotation turn,
+    tokens (B, T, D) in the scene frame, states (B, 11), action chunks (B, K, 11) and the earlier states (B, 11)
+    in the base frame (T_base_scene rotation `rotation_base_scene`) -> turned copies of the same dtypes, in that
+    order, the earlier state about the same axis as the current one. Every row's position and rotation turn,
     the hand-in-entity columns do not (both of their ends turn), g and f do not. A pick-and-place on a table is
     the same task turned about the vertical, so this is data the demonstrations imply but do not hold: 15
     placements show the carry in 15 directions, the turned copies in every direction."""
@@ -132,8 +132,6 @@ def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad, pas
         states[:, ROTATION_6D] = _turn_r6d(states[:, ROTATION_6D], turn_base)
         return states
 
-    if past_state is None:
-        return turned_tokens, turned_state(state), turned_action
     return turned_tokens, turned_state(state), turned_action, turned_state(past_state)
 
 

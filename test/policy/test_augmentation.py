@@ -129,15 +129,15 @@ def test_a_turned_scene_is_the_token_builders_scene_turned_about_the_object_in_s
     tokens, state, action = observed(hand, [object_pose, target], goals)
     expected = observed(about_object @ hand, [about_object @ object_pose, about_object @ target],
                         [about_object @ goal for goal in goals])
-    turned = turn_about_object(tokens, state, action, rotation_base_scene, np.array([angle]))
-    for got, want in zip(turned, expected):
-        assert got.dtype == want.dtype
-        np.testing.assert_allclose(got, want, atol=1e-5)
-    unturned = turn_about_object(tokens, state, action, rotation_base_scene, np.zeros(1))
-    for got, want in zip(unturned, (tokens, state, action)):
-        np.testing.assert_allclose(got, want, atol=1e-6)
     earlier_hand = make_pose(TOP_DOWN, [0.40, 0.05, 0.23])
     _, past_state, _ = observed(earlier_hand, [object_pose, target], goals)
     _, expected_past, _ = observed(about_object @ earlier_hand, [object_pose, target], goals)
-    *_, turned_past = turn_about_object(tokens, state, action, rotation_base_scene, np.array([angle]), past_state)
+    *turned, turned_past = turn_about_object(tokens, state, action, rotation_base_scene, np.array([angle]),
+                                             past_state)
+    for got, want in zip(turned, expected):
+        assert got.dtype == want.dtype
+        np.testing.assert_allclose(got, want, atol=1e-5)
     np.testing.assert_allclose(turned_past, expected_past, atol=1e-5)   # the same axis as the current state
+    unturned = turn_about_object(tokens, state, action, rotation_base_scene, np.zeros(1), past_state)
+    for got, want in zip(unturned, (tokens, state, action, past_state)):
+        np.testing.assert_allclose(got, want, atol=1e-6)
