@@ -41,6 +41,7 @@ def _retarget(args) -> int:
 
         options = RetargetOptions(fps=args.fps, force_source=args.force_source, hand=args.hand, mask_dir=args.masks,
                                   contact_gate_m=args.contact_gate_mm / 1000.0 if args.contact_gate_mm > 0 else None,
+                                  contact_aperture_mm=args.contact_aperture_mm or None,
                                   vertical_approach_m=(args.vertical_approach_mm / 1000.0
                                                        if args.vertical_approach_mm > 0 else None),
                                   preshape_margin_mm=args.preshape_margin_mm if args.preshape_margin_mm > 0 else None)
@@ -250,7 +251,7 @@ def _render(args) -> int:
 def register(subparsers):
     from forceband_retarget.gripper import PRESHAPE_MARGIN_MM, VERTICAL_APPROACH_M
     from forceband_retarget.keypoints import HAND_NAMES
-    from forceband_retarget.pipeline import CONTACT_GATE_M, FORCE_SOURCES
+    from forceband_retarget.pipeline import CONTACT_APERTURE_MM, CONTACT_GATE_M, FORCE_SOURCES
 
     retarget = subparsers.add_parser(
         "retarget", help="demonstration bags -> an episode set (LeRobot v3 layout) for policy training",
@@ -274,6 +275,10 @@ def register(subparsers):
                           metavar="MM", help="f = 0 on frames whose pinch point is above the object's box or "
                           "farther than MM from it across or below: a grip force needs a touch, and the robot's "
                           f"fingertip sensors read 0 there (default {CONTACT_GATE_M * 1000.0:g}; 0 keeps every label)")
+    retarget.add_argument("--contact-aperture-mm", type=non_negative_float, default=CONTACT_APERTURE_MM, metavar="MM",
+                          help="with the contact gate, f = 0 also where the fingers are more than MM wider apart than "
+                          "the object: a hand opened over it before the grasp or after the release is not touching it "
+                          f"(default {CONTACT_APERTURE_MM:g}; 0: the pinch point alone decides)")
     retarget.add_argument("--vertical-approach-mm", type=non_negative_float, default=VERTICAL_APPROACH_M * 1000.0,
                           metavar="MM", help="the jaws come straight down onto the grasp point over its last MM, "
                           "blending in from the hand's path over the MM above that: fingertips converge on an "

@@ -34,6 +34,10 @@ frame's keypoints up to MASK_SEARCH_S away, dilated MASK_GROWTH_PX_PER_FRAME mor
 CONTACT_GATE_M = 0.02
 """f is kept only where the pinch point is level with the object's box and within this of it (contact_gate);
 20 mm covers the tracker's object-pose bias and keypoint jitter (a few mm) with room to spare."""
+CONTACT_APERTURE_MM = 6.0
+"""...and where the fingers are no more than this wider apart than the object (contact_gate): pads on its faces.
+On the reduced Table-2 run's 30 demonstrations (out/table2_r6) 6 mm gated none of the 1814 frames with a true
+force and 4 mm one (the smoothed finger gap lags the touch); a real tracker's few mm of jitter fit inside."""
 
 
 class RetargetError(ValueError):
@@ -49,6 +53,9 @@ class RetargetOptions:
     """Folder of SAM2 mask files <bag name>.masks.npz (visual.Sam2MaskFile); None = masks from the keypoints."""
     contact_gate_m: float | None = CONTACT_GATE_M
     """f = 0 where the pinch point cannot be on the object's faces (contact_gate); None keeps every label."""
+    contact_aperture_mm: float | None = CONTACT_APERTURE_MM
+    """f = 0 where the fingers are wider apart than the object's width + this (contact_gate); None: the pinch point
+    alone decides."""
     vertical_approach_m: float | None = VERTICAL_APPROACH_M
     """The jaws come straight down onto the grasp point over its last vertical_approach_m (gripper.grasp_frame,
     gripper.vertical_approach); None keeps the hand's path."""
@@ -194,14 +201,17 @@ def object_keypoints(name: str, pose_scene) -> np.ndarray:
     return pose_scene[None, :3, 3] if box is None else box_keypoints(pose_scene, box)
 
 
-def contact_gate(pinch_scene, object_name: str, object_pose_scene, margin_m: float) -> np.ndarray:
+def contact_gate(pinch_scene, object_name: str, object_pose_scene, margin_m: float, opening_mm=None,
+                 aperture_margin_mm: float | None = None) -> np.ndarray:
     """(T,) bool: where the pads can be on the object's faces, i.e. the pinch point (T, 3) is level with the
     object's box (between its bottom and its top) and within margin_m of it across (its pose (T, 4, 4): bottom
-    centre on the table). A grip force needs a touch: EMG2Force reads forearm activity, which reaching and
-    carrying the arm raise too, so a label away from the object is its error (the robot's fingertip sensors read
-    0 there, and the hand token carries what they read). A hand descending on the object opens the gate only
-    once its pads straddle it. True where it cannot be decided (an object of unknown size, a NaN pose or pinch
-    point): the label stays."""
+    centre on the table), and, given the finger gap opening_mm (T,), the fingers are no more than
+    aperture_margin_mm wider apart than the object. A grip force needs a touch: EMG2Force reads forearm activity,
+    which reaching, carrying and opening the hand raise too, so a label away from the object is its error (the
+    robot's fingertip sensors read 0 there, and the hand token carries what they read). A hand descending on the
+    object opens the gate only once its pads straddle it and close on it: a hand opened over the object before
+    the grasp or after the release is not touching it. True where it cannot be decided (an object of unknown
+    size, a NaN pose, pinch point or finger gap): the label stays."""
     pinch = np.asarray(pinch_scene, dtype=float)
     pose = np.asarray(object_pose_scene, dtype=float)
     box = object_box_m(object_name)
@@ -211,6 +221,8 @@ def contact_gate(pinch_scene, object_name: str, object_pose_scene, margin_m: flo
     local = np.einsum("tji,tj->ti", pose[:, :3, :3], pinch - pose[:, :3, 3])
     across = np.linalg.norm(local[:, :2] - np.clip(local[:, :2], [-sx / 2, -sy / 2], [sx / 2, sy / 2]), axis=1)
     away = (across > margin_m) | (local[:, 2] > sz) | (local[:, 2] < -margin_m)
+    if opening_mm is not None and aperture_margin_mm is not None:
+        away |= np.asarray(opening_mm, dtype=float) > 1000.0 * sx + aperture_margin_mm
     return ~away
 
 
@@ -321,9 +333,10 @@ def retarget_bag(bag, scene, options: RetargetOptions = RetargetOptions()):
     sub_track = type(track)(*(np.asarray(value)[chosen] for value in
                               (track.pose, track.aperture, track.opening_mm, track.valid, track.interpolated)))
     touching = np.ones(len(chosen), dtype=bool)
+    aperture_margin_mm = options.contact_aperture_mm if options.contact_gate_m is not None else None
     if options.contact_gate_m is not None:
         touching = contact_gate(hand_track.pose[chosen, :3, 3], object_name, object_pose[chosen],
-                                options.contact_gate_m)
+                                options.contact_gate_m, hand_track.opening_mm[chosen], aperture_margin_mm)
         window = np.where(touching[:, None], window, 0.0)
     force = window[:, -1]
     state = action_targets(sub_track, force, scene.T_base_scene)
@@ -352,6 +365,7 @@ def retarget_bag(bag, scene, options: RetargetOptions = RetargetOptions()):
     metadata = {"object": object_name, "user": str(session.get("user_id", "")), "source_bag": str(bag),
                 "session_task": str(session.get("task", "")), "hand": options.hand,
                 "force_source": options.force_source, "contact_gate_m": options.contact_gate_m or 0.0,
+                "contact_aperture_mm": aperture_margin_mm or 0.0,
                 "force_gated_frames": int((~touching).sum()),
                 "vertical_approach_m": (options.vertical_approach_m or 0.0) if grasp is not None else 0.0,
                 "preshape_margin_mm": (options.preshape_margin_mm or 0.0) if grasp is not None else 0.0,

@@ -37,9 +37,9 @@ CLOSE_THRESHOLD = 0.05
 """g is the normalised aperture (1 open, 0 closed). Below 0.05 (4 mm) the policy is asking to close: no
 Table-2 object is narrower than that at first contact, so a pre-shaping aperture never reads as a close."""
 GRIP_REQUEST_FORCE_N = 2.5
-"""A force target at or above this is a close command too: below every Table-2 hold force (chips: 3.2 N),
-above what a briefly pre-trained EMG2Force labels a hand in free motion (up to ~2.4 N measured on the reduced
-Table-2 run's demonstrations; the contact threshold, 0.8 N, is well inside that error)."""
+"""A force target at or above this is a close command too: below every Table-2 hold force (chips: 3.2 N), and
+well above the contact threshold (0.8 N), which EMG2Force's error straddles. A learned f crosses it early only
+if its labels carry force away from a touch: forceband_retarget's contact gate zeroes those."""
 RELEASE_REQUEST_FORCE_N = 1.25
 """Once closed, the force target must fall below this (with g open) to release: hysteresis, so a learned
 force near the threshold does not open and close the jaws."""

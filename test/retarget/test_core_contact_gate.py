@@ -28,8 +28,18 @@ def test_the_gate_opens_only_where_the_pads_straddle_the_object():
         centre + [0.2, 0.2, 0.2],                                   # reaching from the start pose
         [np.nan, np.nan, np.nan],                                   # hand lost: undecided, the label stays
     ])
-    gate = contact_gate(pinch, "ketchup", np.repeat(pose[None], len(pinch), axis=0), 0.02)
+    poses = np.repeat(pose[None], len(pinch), axis=0)
+    gate = contact_gate(pinch, "ketchup", poses, 0.02)
     assert gate.tolist() == [True, True, False, True, False, False, False, True]
+
+    # the finger gap: pads on the faces (the object's width, or less when squeezed) or a hand opened over it
+    # before the grasp or after the release; an untracked gap leaves the pinch point to decide
+    opening = 1000.0 * width + np.array([-3.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with_gap = contact_gate(pinch, "ketchup", poses, 0.02, opening, 6.0)
+    assert with_gap.tolist() == gate.tolist()
+    opened = np.array([1000.0 * width + 7.0, np.nan, 1000.0 * width + 20.0])
+    assert contact_gate(pinch[:3], "ketchup", poses[:3], 0.02, opened, 6.0).tolist() == [False, True, False]
+    assert contact_gate(pinch[:3], "ketchup", poses[:3], 0.02, opened, None).tolist() == gate[:3].tolist()
 
 
 def test_an_object_of_unknown_size_keeps_every_label():

@@ -10,8 +10,10 @@ import pytest
 import yaml
 
 from forceband_driver.forceband_cli import main
+from forceband_driver.objects import OBJECTS
 from forceband_driver.schema import FINGERS
 from forceband_retarget.episodes import IMAGE_KEY, EpisodeSet
+from forceband_retarget.gripper import ApertureCalibration
 
 SIM_SCENE = pathlib.Path(__file__).resolve().parents[2] / "forceband_driver" / "config" / "sim_scene.yaml"
 LABEL_FIRST = "label it first: forceband label IN OUT --model CKPT"
@@ -82,7 +84,11 @@ def test_retarget_writes_one_episode_aligned_with_the_bag(bags, episodes):
     away = ((np.linalg.norm(pinch[:, :2] - object_position[:, :2], axis=1) > 0.08)
             | (pinch[:, 2] > object_position[:, 2] + 0.14 + 0.03))
     assert (valid & away).sum() > 10 and np.all(state[valid & away, 10] == 0.0)
-    assert meta["contact_gate_m"] == 0.02 and meta["force_gated_frames"] >= (valid & away).sum()
+    # ...and gated where the hand is over the object but opened wider than it (before the grasp, after the release)
+    finger_gap_mm = 1000.0 * (np.linalg.norm(tips[:, 4] - tips[:, 8], axis=1) - ApertureCalibration().closed_distance_m)
+    opened = ~away & ~held & (finger_gap_mm > OBJECTS["ketchup"].contact_width_mm + 12.0)
+    assert (valid & opened).sum() >= 3 and meta["force_gated_frames"] >= (valid & (away | opened)).sum()
+    assert meta["contact_gate_m"] == 0.02 and meta["contact_aperture_mm"] == 6.0
     assert np.allclose(frames["observation.force_window"][valid, -1], state[valid, 10])
     assert np.allclose(frames["action"][:-1][valid[1:] & valid[:-1]], state[1:][valid[1:] & valid[:-1]])
     assert np.allclose(frames["observation.tokens"][valid, 0, 22], state[valid, 10])
