@@ -27,7 +27,7 @@ loss_weight_grasp: 1.0     # g
 loss_weight_force: 1.0     # f (force variant only)
 loss_weight_prior: 1.0     # the chunk prior's own regression loss
 force_observation: null    # null: the variant decides (force: yes, baselines: no); false = no-force ablation
-binary_threshold: 0.5      # binary variant: g above this is open
+binary_threshold: 0.5      # binary variant: g above this is open (targets: closed where the hand grips)
 turn_augmentation_deg: 180.0    # each sample's scene turned about the object by up to this (training only)
 lead_in_motion_m: 0.01     # samples start once the demonstrated hand starts moving (training only; 0 = every frame)
 approach_perturbation_m: 0.03  # the observed hand moved around the approach path (training only)

@@ -109,7 +109,9 @@ class PolicyConfig:
     (force: yes; continuous and binary: no, as the paper's baselines). false with variant force is the
     "no force on the hand token" ablation."""
     binary_threshold: float = 0.5
-    """binary variant: g above this is open (1), else closed (0)."""
+    """binary variant: the network's g above this is open (1), else closed (0). Its targets are closed where the
+    demonstrated hand grips a Table-2 object (processor.demonstrated_grip), and below this g for an object of
+    unknown size."""
 
     augment: bool = True
     shift_px: int = 4

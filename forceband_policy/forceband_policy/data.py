@@ -5,7 +5,7 @@ steps on invalid frames are masked out of the loss, as LeRobot's `action_is_pad`
 (seed, step, rank), so a resumed run draws exactly what an uninterrupted one would have.
 """
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -13,8 +13,8 @@ from torch.nn import functional as F
 
 from forceband_retarget.episodes import IMAGE_KEY
 
-from forceband_policy.configuration import ACTION_DIM, POSITION, PolicyConfig
-from forceband_policy.processor import perturb_state, turn_about_object
+from forceband_policy.configuration import ACTION_DIM, GRASP, POSITION, PolicyConfig
+from forceband_policy.processor import demonstrated_grip, perturb_state, turn_about_object
 
 
 class EpisodeDataError(ValueError):
@@ -36,24 +36,30 @@ class Frames:
     rotation_base_scene: np.ndarray = None
     """(3, 3) rotation of T_base_scene (tokens are in the scene frame, state and actions in the base frame);
     None: the identity."""
+    frame_objects: np.ndarray = None
+    """(N,) the object of each frame's episode ('' where the set does not name it)."""
 
     @classmethod
     def from_episodes(cls, episodes: list, objects: list = (), rotation_base_scene=None) -> "Frames":
-        """episodes: dicts with IMAGE_KEY, observation.tokens, observation.state, action, valid arrays."""
+        """episodes: dicts with IMAGE_KEY, observation.tokens, observation.state, action, valid arrays; objects:
+        each episode's object name, in the same order (or none)."""
         if not episodes:
             raise EpisodeDataError("no episodes to train on")
-        ends, total = [], 0
-        for episode in episodes:
+        if objects and len(objects) != len(episodes):
+            raise EpisodeDataError(f"{len(objects)} object names for {len(episodes)} episodes")
+        ends, names, total = [], [], 0
+        for index, episode in enumerate(episodes):
             total += len(episode["valid"])
             ends.append(np.full(len(episode["valid"]), total))
+            names.append(np.full(len(episode["valid"]), objects[index] if objects else "", dtype=object))
         frames = cls(images=np.concatenate([e[IMAGE_KEY] for e in episodes]),
                      tokens=np.concatenate([e["observation.tokens"] for e in episodes]).astype(np.float32),
                      state=np.concatenate([e["observation.state"] for e in episodes]).astype(np.float32),
                      action=np.concatenate([e["action"] for e in episodes]).astype(np.float32),
                      valid=np.concatenate([e["valid"] for e in episodes]).astype(bool),
-                     episode_end=np.concatenate(ends), objects=sorted(set(objects)),
+                     episode_end=np.concatenate(ends), objects=sorted(set(objects) - {""}),
                      rotation_base_scene=np.eye(3) if rotation_base_scene is None else
-                     np.asarray(rotation_base_scene, dtype=float)[:3, :3])
+                     np.asarray(rotation_base_scene, dtype=float)[:3, :3], frame_objects=np.concatenate(names))
         frames._check()
         return frames
 
@@ -63,7 +69,7 @@ class Frames:
 
         episodes = [episode_set.frames(i) for i in tqdm(range(len(episode_set)), desc="decode episodes",
                                                          disable=not progress, leave=False)]
-        objects = [row["object"] for row in episode_set.episodes if row.get("object")]
+        objects = [row.get("object") or "" for row in episode_set.episodes]
         scene = episode_set.info.get("scene") or {}
         return cls.from_episodes(episodes, objects, scene.get("T_base_scene"))
 
@@ -88,6 +94,15 @@ class Frames:
     @property
     def starts(self) -> np.ndarray:
         return np.flatnonzero(self.valid)
+
+    def with_binary_grasp(self, binary_threshold: float) -> "Frames":
+        """A copy whose action g is 0 (close) where the demonstrated hand grips its object at the action's frame
+        (the next one) and 1 (open) elsewhere: the binary baseline's targets (processor.demonstrated_grip)."""
+        closed = demonstrated_grip(self.tokens, self.frame_objects, self.valid, binary_threshold)
+        following = np.minimum(np.arange(len(self.valid)) + 1, self.episode_end - 1)
+        action = self.action.copy()
+        action[:, GRASP] = np.where(closed[following], 0.0, 1.0)
+        return replace(self, action=action)
 
     @functools.cached_property
     def episode_begin(self) -> np.ndarray:

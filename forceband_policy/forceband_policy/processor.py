@@ -48,6 +48,7 @@ TOKEN_POSITION = slice(*TOKEN_LAYOUT["columns"]["entity_position"])
 TOKEN_R6D = slice(*TOKEN_LAYOUT["columns"]["entity_r6d"])
 OBJECT_ROW = 1 + TOKEN_LAYOUT["entity_kinds"][1:].index("object")
 """Token row of the manipulated object (row 0 is the hand)."""
+GRASP_SCALAR_COLUMN = TOKEN_LAYOUT["columns"]["scalar"][0]
 FIT_TURNS = 9
 """Angles (evenly across the turn augmentation's range) the statistics are fitted over: 45 deg apart for the
 default +-180 deg, so a planar vector turned between two of them exceeds the fitted range by at most 8 %."""
@@ -101,6 +102,31 @@ def _turn_r6d(r6d, rotation):
     for half in (slice(0, 3), slice(3, 6)):
         turned[..., half] = np.einsum("...ij,...j->...i", rotation, turned[..., half])
     return turned
+
+
+def demonstrated_grip(tokens, object_names, valid, binary_threshold: float) -> np.ndarray:
+    """(N,) bool: the demonstrated hand grips its object in the frame (tokens (N, T, D), object_names (N,)).
+    Retargeting's contact gate (forceband_retarget.pipeline.contact_gate: the pinch point on the object's faces,
+    the jaws closed to its width) on the hand and object tokens; for an object of unknown size (or an invalid
+    frame), g below binary_threshold. What the binary baseline learns as "closed": a person's aperture on an
+    object is its width, which is more than half the 2F-85's stroke for six of the nine Table-2 objects."""
+    from forceband_driver.schema import GRIPPER_STROKE_MM
+    from forceband_retarget.pipeline import CONTACT_APERTURE_MM, CONTACT_GATE_M, contact_gate, object_box_m
+
+    tokens = np.asarray(tokens, dtype=float)
+    grasp = tokens[:, 0, GRASP_SCALAR_COLUMN]
+    grip = grasp < binary_threshold
+    names = np.asarray(object_names, dtype=object)
+    for name in set(names.tolist()):
+        rows = np.flatnonzero((names == name) & np.asarray(valid, dtype=bool))
+        if not len(rows) or object_box_m(name) is None:
+            continue
+        pose = np.tile(np.eye(4), (len(rows), 1, 1))
+        pose[:, :3, :3] = from_r6d(tokens[rows, OBJECT_ROW, TOKEN_R6D])
+        pose[:, :3, 3] = tokens[rows, OBJECT_ROW, TOKEN_POSITION]
+        grip[rows] = contact_gate(tokens[rows, 0, TOKEN_POSITION], name, pose, CONTACT_GATE_M,
+                                  GRIPPER_STROKE_MM * grasp[rows], CONTACT_APERTURE_MM)
+    return grip
 
 
 def turn_about_object(tokens, state, action, rotation_base_scene, angle_rad, past_state):

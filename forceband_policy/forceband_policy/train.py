@@ -86,6 +86,8 @@ def train(frames, config: PolicyConfig, out_path, fps: int, token_layout: dict, 
     if (height, width) != (config.image_height, config.image_width):
         raise TrainingError(f"the episodes' images are {height}x{width}, the config expects "
                             f"{config.image_height}x{config.image_width}")
+    if config.variant == "binary":
+        frames = frames.with_binary_grasp(config.binary_threshold)
     torch.set_num_threads(config.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.manual_seed(config.seed)

@@ -50,7 +50,7 @@ def synthetic_frames(count: int = 400, seed: int = 0):
     episodes = [{"observation.images.scene": images[i:i + 100], "observation.tokens": tokens[i:i + 100],
                  "observation.state": state[i:i + 100], "action": state[i:i + 100],
                  "valid": np.ones(len(state[i:i + 100]), bool)} for i in range(0, count, 100)]
-    return Frames.from_episodes(episodes, ["ketchup"])
+    return Frames.from_episodes(episodes, ["ketchup"] * len(episodes))
 
 
 def default_checkpoint(path: pathlib.Path, frames) -> pathlib.Path:

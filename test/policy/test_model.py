@@ -13,7 +13,7 @@ from forceband_policy.data import ChunkSampler, Frames
 def _frames(toy, episodes=1, length=8, seed=1, invalid=()):
     rng = np.random.default_rng(seed)
     return Frames.from_episodes([toy.make_episode(rng, length, invalid).columns() for _ in range(episodes)],
-                                ["ketchup"])
+                                ["ketchup"] * episodes)
 
 
 def _policy(config, frames):
@@ -213,6 +213,30 @@ def test_the_baselines_change_only_what_the_action_head_is_trained_on(toy):
     assert (seen["relation"][:, -1] == 0).all(), "nor the force of the earlier state"
     force = _policy(toy.tiny_config(variant="force"), frames).processor.preprocess(image, tokens, state, state)
     assert (force["tokens"][:, 0, -1] != 0).all() and (force["state"][:, FORCE] != 0).all()
+
+
+def test_binary_targets_close_where_the_demonstrated_hand_grips_its_object(toy):
+    """A person's aperture on the ketchup is its width (46 mm, g = 0.54 > the 0.5 threshold): closed by the
+    contact gate on the tokens, never by the threshold."""
+    from forceband_driver.objects import OBJECTS
+    from forceband_retarget.tokens import TOKEN_LAYOUT as LAYOUT
+
+    episode = toy.make_episode(np.random.default_rng(3), 20)
+    held = episode.state[:, FORCE] > 0
+    width_g = OBJECTS["ketchup"].contact_width_mm / 85.0
+    scalar = LAYOUT["columns"]["scalar"][0]
+    episode.tokens[held, 0, scalar] = width_g
+    episode.state[held, GRASP] = width_g
+    episode.action[:, GRASP] = np.r_[episode.state[1:, GRASP], episode.state[-1, GRASP]]
+    columns = episode.columns()
+    frames = Frames.from_episodes([columns], ["ketchup"]).with_binary_grasp(0.5)
+    closes_at = int(np.argmax(held))
+    assert held.sum() >= 5 and 0 < closes_at
+    assert (frames.action[closes_at - 1:, GRASP] == 0.0).all(), "closed from the action that reaches the grasp"
+    assert (frames.action[:closes_at - 1, GRASP] == 1.0).all(), "open on the way"
+    unknown = Frames.from_episodes([columns], ["a_lab_mug"]).with_binary_grasp(0.5)
+    assert (unknown.action[:, GRASP] == 1.0).all(), "an object of unknown size falls back on the threshold"
+    assert (Frames.from_episodes([columns], ["ketchup"]).action[:, GRASP] == columns["action"][:, GRASP]).all()
 
 
 def test_config_refuses_bad_values_with_reasons(toy, tmp_path):
