@@ -113,7 +113,8 @@ def test_obj_reads_moving_from_the_pre_echo_until_the_jaws_stop(client_on):
     while not polls or polls[-1][1] == MOVING:
         polls.append((client.get_var("POS"), client.get_var("OBJ")))
     assert polls[0] == (0, MOVING), "at the echo the jaws have not moved yet and OBJ already says moving"
-    assert polls[-1][1] == AT_DEST and polls[-1][0] in (199, 200, 201)
+    # POS and OBJ are two requests: the jaws may still move between them, so the rest position is read after OBJ
+    assert polls[-1][1] == AT_DEST and client.get_var("POS") in (199, 200, 201)
     assert all(status == MOVING for _, status in polls[:-1])
 
 
