@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from forceband_retarget.rotations import from_r6d
+from forceband_retarget.rotations import from_r6d, make_pose
 from forceband_retarget.tokens import TOKEN_LAYOUT
 
 from forceband_policy.configuration import ACTION_DIM, FORCE, GRASP, POSITION, ROTATION_6D, PolicyConfig
@@ -121,9 +121,7 @@ def demonstrated_grip(tokens, object_names, valid, binary_threshold: float) -> n
         rows = np.flatnonzero((names == name) & np.asarray(valid, dtype=bool))
         if not len(rows) or object_box_m(name) is None:
             continue
-        pose = np.tile(np.eye(4), (len(rows), 1, 1))
-        pose[:, :3, :3] = from_r6d(tokens[rows, OBJECT_ROW, TOKEN_R6D])
-        pose[:, :3, 3] = tokens[rows, OBJECT_ROW, TOKEN_POSITION]
+        pose = make_pose(from_r6d(tokens[rows, OBJECT_ROW, TOKEN_R6D]), tokens[rows, OBJECT_ROW, TOKEN_POSITION])
         grip[rows] = contact_gate(tokens[rows, 0, TOKEN_POSITION], name, pose, CONTACT_GATE_M,
                                   GRIPPER_STROKE_MM * grasp[rows], CONTACT_APERTURE_MM)
     return grip
