@@ -66,6 +66,32 @@ def test_the_jaws_must_line_up_with_the_object_and_straddle_it():
     assert _descend(0.0, 0.006).engaged
 
 
+def test_jaws_that_leave_an_object_standing_can_grasp_it_again_but_not_once_it_was_lifted():
+    world = _descend(0.0, 0.0)
+    assert world.engaged
+
+    def go(x_offset_m, z_m, gripper=None, steps=400):
+        if gripper is not None:
+            world.gripper.command(gripper)
+        world.tcp.target = np.array([0.45 + x_offset_m, 0.0, z_m])
+        for _ in range(steps):
+            world.step(0.005)
+
+    go(0.0, task.GRASP_HEIGHT_M + 0.05)
+    assert not world.engaged and not world.released and not world.missed, "lifted off it without closing"
+    assert world.object_z == 0.0 and np.allclose(world.object_xy, NOMINAL_PLACEMENT.object_xy)
+    go(0.0, task.GRASP_HEIGHT_M)
+    assert world.engaged, "the second approach straddles it again"
+    go(0.0, task.GRASP_HEIGHT_M, GripperCommand(0.0, 150.0, 20.0))
+    go(0.0, 0.15)
+    assert world.object_z > 0.05, "gripped and lifted"
+    go(0.0, 0.15, GripperCommand(85.0, 150.0, 20.0))
+    assert world.dropped and world.released
+    go(0.0, 0.25)
+    go(0.0, task.GRASP_HEIGHT_M)
+    assert not world.engaged, "a dropped object is not picked up again"
+
+
 def test_a_plan_that_ignores_the_layout_fails_where_the_one_that_reads_it_succeeds():
     read, blind = [], []
     for seed in range(6):

@@ -27,7 +27,10 @@ Contact and friction model (constants below)
   down the pads with relative acceleration (m*|g + a| - 2*0.8*mu*F)/m. Sliding further than PAD_LENGTH_M
   takes it out of the grasp. On the table the base supports it: it is lifted only if the grip carries it.
   A held object turns with the TCP.
-* An object leaving the grasp above DROP_HEIGHT_M falls freely: that is a DROP.
+* An object leaving the grasp above DROP_HEIGHT_M falls freely: that is a DROP. The task has one grasp of a
+  lifted object: once it has been off the table by DROP_HEIGHT_M, letting go places or drops it for good. Jaws
+  that leave an object that never left the table (they straddled it and moved on without closing, or opened
+  on it where it stood) leave it standing where it is, and it can be grasped again, as on a real table.
 * A grip force above the object's crush_force_n marks it CRUSHED.
 * The Paxini fingertip reading is F plus Gaussian noise (TrialConditions.sensor_noise_n).
 """
@@ -209,8 +212,11 @@ class PickPlaceWorld:
             self._release()
 
     def _release(self) -> None:
-        """The task has one grasp: a released object is never picked up again."""
+        """The jaws let go (module docstring): a lifted object is released for good, one that never left the
+        table stays graspable."""
         self.engaged = False
+        if self.object_z == 0.0 and self.max_object_z < DROP_HEIGHT_M:
+            return
         self.released = True
         self._fall_start_z = self.object_z
         self._fall_speed = 0.0
