@@ -10,8 +10,9 @@ experiment; test_experiment checks they agree)."""
 NODES = ("arm_node", "gripper_node", "tip_force_node", "force_controller_node", "plan_player_node", "sim_scene_node")
 
 
-def policy_rows(specs):
-    """--policy [LABEL=]CKPT -> sim_eval.Row, the executor the checkpoint's variant names (ValueError if unusable)."""
+def policy_rows(specs, temporal_ensemble_coeff: float = None):
+    """--policy [LABEL=]CKPT -> sim_eval.Row, the executor the checkpoint's variant names (ValueError if unusable);
+    temporal_ensemble_coeff: how its chunks are executed (None: the newest chunk alone)."""
     from forceband_ur5.sim_eval import Row
 
     rows = []
@@ -25,7 +26,8 @@ def policy_rows(specs):
             variant = load_runner(path).variant
         except Exception as error:  # the checkpoint loader's own errors say what is wrong with the file
             raise ValueError(f"--policy {spec}: {error}") from None
-        rows.append(Row(label or f"{variant} (learned)", variant, checkpoint=path))
+        rows.append(Row(label or f"{variant} (learned)", variant, checkpoint=path,
+                        temporal_ensemble_coeff=temporal_ensemble_coeff))
     return rows
 
 
@@ -42,7 +44,11 @@ def _sim_eval(args) -> int:
         print("--trials must be at least 1", file=sys.stderr)
         return 2
     try:
-        rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy)
+        from forceband_policy.runtime import TEMPORAL_ENSEMBLE_COEFF
+
+        coefficient = TEMPORAL_ENSEMBLE_COEFF if args.temporal_ensemble is None else args.temporal_ensemble
+        coefficient = coefficient if coefficient >= 0 else None
+        rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy, coefficient)
         if not rows:
             raise ValueError("nothing to evaluate: give --policy CKPT or a --controller other than none")
         with tqdm(total=len(objects) * len(rows) * args.trials, desc="sim-eval", unit="trial",
@@ -274,6 +280,10 @@ def register(subparsers) -> None:
     sim.add_argument("--plan", choices=("binary", "continuous", "force"), default=None,
                      help="scripted policy driving the executor (default: the executor's own plan), e.g. "
                      "--controller force --plan binary shows the force controller without a force channel")
+    sim.add_argument("--temporal-ensemble", type=float, default=None, metavar="M",
+                     help="learned rows: average the chunks that cover each step with ACT's weights exp(-M i) "
+                     "(default: policy_node's, forceband_policy.runtime.TEMPORAL_ENSEMBLE_COEFF); < 0 executes the "
+                     "newest chunk alone")
     sim.add_argument("--objects", nargs="+", default=["all"], help="Table-2 object names, or 'all'")
     sim.add_argument("--trials", type=int, default=10, help="trials per object (default 10, as in Table 2)")
     sim.add_argument("--seed", type=int, default=0)

@@ -45,12 +45,14 @@ def _camera() -> SimCamera:
 
 
 class PolicyDriver:
-    def __init__(self, checkpoint, world, seed: int = 0, video_path=None, duration_s: float = POLICY_TIME_LIMIT_S):
+    def __init__(self, checkpoint, world, seed: int = 0, video_path=None, duration_s: float = POLICY_TIME_LIMIT_S,
+                 temporal_ensemble_coeff: float = None):
+        """temporal_ensemble_coeff: ChunkExecutor's (None: the newest chunk alone)."""
         from forceband_policy.runtime import ChunkExecutor
 
         self.runner = load_runner(checkpoint)
         self.runner.generator.manual_seed(int(seed))
-        self.executor = ChunkExecutor(self.runner)
+        self.executor = ChunkExecutor(self.runner, temporal_ensemble_coeff=temporal_ensemble_coeff)
         self.camera = _camera()
         self.runner.check_scene(self.camera.T_base_scene)
         self.T_scene_base = np.linalg.inv(self.camera.T_base_scene)

@@ -237,6 +237,8 @@ class Row:
     executor: str
     plan: str = None
     checkpoint: str = None
+    temporal_ensemble_coeff: float = None
+    """A learned row's chunk execution (forceband_policy.runtime.ChunkExecutor; None: the newest chunk alone)."""
 
 
 def run_row_trial(row: Row, object_name: str, seed: int, config: ControllerConfig, keep_trace: bool,
@@ -246,7 +248,8 @@ def run_row_trial(row: Row, object_name: str, seed: int, config: ControllerConfi
         return rollout(world, PlanDriver(row.plan, world), row.executor, row.label, seed, config, keep_trace)
     from forceband_ur5.policy_driver import PolicyDriver
 
-    driver = PolicyDriver(row.checkpoint, world, seed=seed, video_path=video_path)
+    driver = PolicyDriver(row.checkpoint, world, seed=seed, video_path=video_path,
+                          temporal_ensemble_coeff=row.temporal_ensemble_coeff)
     try:
         result = rollout(world, driver, row.executor, row.label, seed, config, keep_trace, on_step=driver.on_step)
     finally:
