@@ -10,7 +10,7 @@ policy_node:
     gripper_timeout_s: 0.5      # ... the gripper state
     force_timeout_s: 0.2        # ... the fingertip grip force
     objects_timeout_s: 0.5      # ... the object poses
-    temporal_ensemble_coeff: 0.01   # ACT temporal ensembling weight exp(-m i) over overlapping chunks; < 0 = the newest chunk alone
+    temporal_ensemble_coeff: -1.0   # ACT temporal ensembling weight exp(-m i) over overlapping chunks; < 0 = the newest chunk alone
     threads: 1                  # torch CPU threads for inference
     seed: 0                     # flow-matching noise seed
     diagnostics_period_s: 1.0   # status to /diagnostics this often (and on every change)

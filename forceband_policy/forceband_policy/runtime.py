@@ -18,14 +18,6 @@ from forceband_retarget.rotations import from_r6d, to_r6d
 from forceband_policy.configuration import ACTION_DIM, GRASP, ROTATION_6D
 
 
-TEMPORAL_ENSEMBLE_COEFF = 0.01
-"""How the robot (policy_node) and the simulator (sim-eval) execute chunks by default: ACT's temporal
-ensembling with ACT's weight, so an action is the near-uniform average of the chunks of the last K steps that
-cover its time, not the newest chunk alone. Measured on the reduced Table-2 run (`out/table2_r9`'s episodes,
-table2_small_policy.yaml, 1500 steps; the 40 layouts of `sim-eval --trials 20`; six policies, each executed
-both ways): 79 against 55 of 240 picked and placed and 54 against 19 squeezed; on true forces 56 against 30 of
-120 and 51 against 18, on EMG2Force's labels 23 against 25 and 3 against 1, and over three more runs of those
-(training seeds 0-2) 24 against 29, within their spread (forceband_policy/README.md)."""
 SCENE_ROTATION_TOLERANCE_DEG = 2.0
 """How far a scene's T_base_scene rotation may differ from the training episodes' (calibration noise)."""
 

@@ -44,10 +44,7 @@ def _sim_eval(args) -> int:
         print("--trials must be at least 1", file=sys.stderr)
         return 2
     try:
-        from forceband_policy.runtime import TEMPORAL_ENSEMBLE_COEFF
-
-        coefficient = TEMPORAL_ENSEMBLE_COEFF if args.temporal_ensemble is None else args.temporal_ensemble
-        coefficient = coefficient if coefficient >= 0 else None
+        coefficient = args.temporal_ensemble if args.temporal_ensemble >= 0 else None
         rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy, coefficient)
         if not rows:
             raise ValueError("nothing to evaluate: give --policy CKPT or a --controller other than none")
@@ -280,10 +277,10 @@ def register(subparsers) -> None:
     sim.add_argument("--plan", choices=("binary", "continuous", "force"), default=None,
                      help="scripted policy driving the executor (default: the executor's own plan), e.g. "
                      "--controller force --plan binary shows the force controller without a force channel")
-    sim.add_argument("--temporal-ensemble", type=float, default=None, metavar="M",
-                     help="learned rows: average the chunks that cover each step with ACT's weights exp(-M i) "
-                     "(default: policy_node's, forceband_policy.runtime.TEMPORAL_ENSEMBLE_COEFF); < 0 executes the "
-                     "newest chunk alone")
+    sim.add_argument("--temporal-ensemble", type=float, default=-1.0, metavar="M",
+                     help="learned rows: average the chunks that cover each step with ACT's weights exp(-M i), as "
+                     "policy_node's temporal_ensemble_coeff does (ACT: 0.01); < 0, the default, executes the newest "
+                     "chunk alone")
     sim.add_argument("--objects", nargs="+", default=["all"], help="Table-2 object names, or 'all'")
     sim.add_argument("--trials", type=int, default=10, help="trials per object (default 10, as in Table 2)")
     sim.add_argument("--seed", type=int, default=0)

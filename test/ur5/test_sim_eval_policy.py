@@ -13,7 +13,6 @@ import torch
 from forceband_policy import checkpoint as checkpoint_io
 from forceband_policy.configuration import PolicyConfig
 from forceband_policy.data import Frames
-from forceband_policy.runtime import TEMPORAL_ENSEMBLE_COEFF
 from forceband_policy.train import train
 from forceband_retarget.episodes import Episode, EpisodeSet, EpisodeWriter
 from forceband_retarget.tokens import TOKEN_LAYOUT
@@ -97,7 +96,7 @@ def test_a_policy_that_outputs_nan_is_held_never_executed(tiny_checkpoint, tmp_p
     assert not result.pick_place_success and world.gripper.aperture_mm > 80.0
 
 
-def test_chunks_are_ensembled_as_policy_node_does_or_the_newest_alone(tiny_checkpoint):
+def test_chunks_are_ensembled_or_the_newest_executed_alone(tiny_checkpoint):
     def targets(coefficient):
         world = make_world("face_wash", 6)
         driver = PolicyDriver(tiny_checkpoint, world, seed=6, duration_s=3.0, temporal_ensemble_coeff=coefficient)
@@ -106,7 +105,7 @@ def test_chunks_are_ensembled_as_policy_node_does_or_the_newest_alone(tiny_check
                 on_step=lambda w, a, t: trace.append((driver.chunks, *a.position_m)))
         return np.array(trace)
 
-    ensembled, newest = targets(TEMPORAL_ENSEMBLE_COEFF), targets(None)
+    ensembled, newest = targets(0.01), targets(None)
     common = min(len(ensembled), len(newest))
     ensembled, newest = ensembled[:common], newest[:common]
     first_chunk = (ensembled[:, 0] == 1) & (newest[:, 0] == 1)
@@ -126,8 +125,8 @@ def test_sim_eval_command_puts_learned_rows_beside_the_oracle(tiny_checkpoint, t
     report = json.loads((tmp_path / "sim_eval.json").read_text())
     assert set(report["table"]) == {"oracle force", "tiny force"}
     assert report["table"]["tiny force"]["ketchup"]["non_finite_actions"] == 0
-    assert [row["temporal_ensemble_coeff"] for row in report["rows"]] == [None, TEMPORAL_ENSEMBLE_COEFF], \
-        "learned rows execute as policy_node does by default"
+    assert [row["temporal_ensemble_coeff"] for row in report["rows"]] == [None, None], \
+        "the newest chunk alone by default, as policy_node"
     assert (tmp_path / "videos" / "tiny force_ketchup.mp4").stat().st_size > 10_000
     assert "| tiny force |" in (tmp_path / "sim_eval.md").read_text()
 

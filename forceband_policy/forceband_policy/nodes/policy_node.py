@@ -20,7 +20,6 @@ from forceband_driver.schema import (TOPIC_CAMERA, TOPIC_EE_ACTION, TOPIC_FORCE_
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState, GripForce, GripperState, ObjectPoses
 from forceband_policy.live import LivePolicy, Stamped, Timeouts
 from forceband_policy.observation import aperture_from_mm
-from forceband_policy.runtime import TEMPORAL_ENSEMBLE_COEFF, PolicyRunner
 
 NODE_NAME = "policy_node"
 POSE_FRAMES = {"": "base", "base": "base", "scene": "scene"}
@@ -69,7 +68,7 @@ class PolicyNode(Node):
                           "force_timeout_s must be positive"),
             ParameterSpec("objects_timeout_s", 0.5, "hold when the newest object poses are older", positive,
                           "objects_timeout_s must be positive"),
-            ParameterSpec("temporal_ensemble_coeff", TEMPORAL_ENSEMBLE_COEFF,
+            ParameterSpec("temporal_ensemble_coeff", -1.0,
                           "ACT temporal ensembling weight exp(-m i); < 0 = the newest chunk alone"),
             ParameterSpec("threads", 1, "torch CPU threads for inference", lambda v: v >= 1, "threads must be >= 1"),
             ParameterSpec("seed", 0, "seed of the flow-matching noise"),
@@ -79,6 +78,7 @@ class PolicyNode(Node):
         import torch
 
         from forceband_policy.checkpoint import CheckpointError
+        from forceband_policy.runtime import PolicyRunner
         from forceband_retarget.scene import Scene
 
         torch.set_num_threads(p["threads"])
