@@ -6,9 +6,16 @@ given activation. Fine-tuning on a few minutes can fit that session instead of t
 on recordings from another simulator and on real Myo + grip-force data, issue 14: calibrated MAE above
 the uncalibrated model's), so calibration is a choice made on data it did not train on:
 
-- the last HOLD_OUT_FRACTION of every calibration recording is held out (the end: a later stretch
-  is the closest stand-in for a later session that the calibration data offers);
-- candidates, each fitted on the rest:
+- the choice is made by cross-validation across contact types: a guided session's contacts are split into
+  isolated presses and thumb-opposed pinches and grips (from the fingertip forces themselves, so any
+  protocol works), and every candidate is fitted on one kind and scored on the other, both ways. Tasks
+  are not the protocol; a candidate that only fits the protocol's own patterns fails this shift too. The
+  last HOLD_OUT_FRACTION in time, the split used before, ranked the candidates the wrong way round: on the
+  reduced Table-2 run's demonstrator (`out/table2_r10`) it preferred fine-tuning all layers (0.444 N
+  there, against 0.609 N for the scale refit), which on that user's task sessions gave 0.971 N against
+  0.733 N for the scale refit and 0.752 N uncalibrated. Without both kinds of contact the end in time
+  is held out instead;
+- candidates, each fitted on the fold's fitting part:
     uncalibrated        the pre-trained model as it is;
     scale refit         the per-channel EMG scale refitted on the user's data (channel gains), weights as
                         they are;
@@ -17,8 +24,11 @@ the uncalibrated model's), so calibration is a choice made on data it did not tr
                         error;
     fine-tune input+head  only the input stems, encoder norms and force head (fewer trainable layers,
                         the other way to regularise), also early-stopped;
-- the candidate with the lowest held-out MAE is the calibrated model; its name, every candidate's
-  held-out error and the reason go into the checkpoint history and the command's output.
+- of the candidates no worse than the uncalibrated model on any fold (a calibration may not hurt on either
+  shift), the one with the lowest mean held-out MAE over the folds is refitted on all the calibration data
+  (a fine-tuning for the mean of its folds' early-stopping steps) and is the calibrated model; its name,
+  every candidate's held-out error, the split and the reason go into the checkpoint history and the
+  command's output.
 The classical baseline chooses between itself and a refit on the user's data the same way.
 """
 import copy
@@ -40,6 +50,12 @@ TRAINABLE_CHOICES = ("input_and_head", "all")
 CALIBRATED_PREFIXES = ("time_encoder.stem.", "time_encoder.norm.", "spectrogram_encoder.stem.",
                        "spectrogram_encoder.to_rgb.", "spectrogram_encoder.norm.", "head.")
 HOLD_OUT_FRACTION = 0.2
+"""The time split's held-out end, for calibration data without both presses and grips."""
+REST_FORCE_N = 0.3
+REST_SECONDS = 0.5
+"""Every finger below REST_FORCE_N for REST_SECONDS: the hand rests between two prompted contacts."""
+OPPOSED_SHARE = 0.3
+"""A contact is a pinch or grip when the thumb and the fingers it balances each reach this share of the larger."""
 RECOMMENDED_MINUTES = 15.0
 """The calibration length the paper assumes (appendix D: about 15 minutes with fingertip sensors)."""
 
@@ -100,6 +116,40 @@ def split_hold_out(recordings, window: int, fraction: float):
     return fit, held_out
 
 
+def contacts(recording, rest_samples: int):
+    """(start, stop, opposed) pieces that tile the recording, one per contact: cut in the middle of every rest
+    (all fingers below REST_FORCE_N for rest_samples or longer); opposed (a pinch or grip: the thumb balances
+    the fingers) when the thumb's peak and the fingers' summed peak each reach OPPOSED_SHARE of the larger,
+    else an isolated press (a finger's neighbours dragged along stay below it)."""
+    active = np.flatnonzero((recording.force > REST_FORCE_N).any(axis=0) & recording.valid)
+    if not active.size:
+        return []
+    gaps = np.flatnonzero(np.diff(active) > rest_samples)
+    starts, stops = np.r_[active[0], active[gaps + 1]], np.r_[active[gaps] + 1, active[-1] + 1]
+    cuts = np.r_[0, (stops[:-1] + starts[1:]) // 2, recording.num_samples]
+    pieces = []
+    for i, (start, stop) in enumerate(zip(starts, stops)):
+        thumb = recording.force[0, start:stop].max()
+        fingers = recording.force[1:, start:stop].sum(axis=0).max()
+        opposed = bool(min(thumb, fingers) >= OPPOSED_SHARE * max(thumb, fingers))
+        pieces.append((int(cuts[i]), int(cuts[i + 1]), opposed))
+    return pieces
+
+
+def contact_folds(recordings, window: int):
+    """[(fit, held out)] x 2: presses held out while fitting on grips, and grips held out while fitting on
+    presses; [] when the data does not have both kinds (pieces shorter than a window are left out)."""
+    kinds = {False: [], True: []}
+    for recording in recordings:
+        rest = int(round(REST_SECONDS * recording.sample_rate))
+        for start, stop, opposed in contacts(recording, rest):
+            if stop - start >= window:
+                kinds[opposed].append(recording.part(start, stop, f" ({'grip' if opposed else 'press'} {start})"))
+    if not kinds[False] or not kinds[True]:
+        return []
+    return [(kinds[True], kinds[False]), (kinds[False], kinds[True])]
+
+
 def held_out_mae(model: ForceModel, held_out) -> float:
     from forceband_emg2force.evaluate import predict_recordings
 
@@ -116,9 +166,10 @@ def length_warnings(minutes: float) -> list:
             f"the calibration is more reliable and fine-tuning can adapt the model without fitting one session"]
 
 
-def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress):
+def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress, steps=None):
     """Fine-tune from `model`'s weights with preprocessing `preprocessor`; -> (model at the best held-out
-    step, best MAE, best step, trainable names). Step 0 (no fine-tuning) is a check like any other."""
+    step, best MAE, best step, trainable names). Step 0 (no fine-tuning) is a check like any other.
+    held_out None: `steps` steps without checks, the last weights kept (the refit on all the data)."""
     import torch
 
     network = copy.deepcopy(model.network)
@@ -127,8 +178,10 @@ def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress):
     parameters = dict(network.named_parameters())
     candidate = ForceModel("emg2force", preprocessor, network=network, model_config=model.model_config,
                            train_config=model.train_config, history=model.history)
-    best = {"mae": held_out_mae(candidate, held_out), "step": 0, "state": copy.deepcopy(network.state_dict()),
-            "stale": 0}
+    steps = config.steps if steps is None else steps
+    best = {"mae": float("nan"), "step": steps, "state": None, "stale": 0}
+    if held_out is not None:
+        best.update(mae=held_out_mae(candidate, held_out), step=0, state=copy.deepcopy(network.state_dict()))
 
     def regulariser():
         return config.anchor * sum(((parameters[n] - a) ** 2).sum() for n, a in anchors.items())
@@ -142,26 +195,51 @@ def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress):
         return best["stale"] >= config.patience
 
     device = "cpu" if next(network.parameters()).device.type == "cpu" else "cuda"
-    train_config = TrainConfig(seed=config.seed, steps=config.steps, batch_size=config.batch_size,
+    train_config = TrainConfig(seed=config.seed, steps=steps, batch_size=config.batch_size,
                                learning_rate=config.learning_rate, warmup_steps=20, threads=config.threads,
                                weight_decay=0.0, device=device)
     torch.manual_seed(config.seed)
     sampler = WindowSampler(prepare(fit, preprocessor), model.window, config.seed)
-    if config.steps:
-        optimise(network, sampler, train_config, config.steps, config.learning_rate, Distributed(device),
-                 description=f"calibrate ({trainable})", progress=progress, on_evaluate=on_evaluate,
+    if steps:
+        optimise(network, sampler, train_config, steps, config.learning_rate, Distributed(device),
+                 description=f"calibrate ({trainable})", progress=progress,
+                 on_evaluate=on_evaluate if held_out is not None else None,
                  evaluate_every=config.evaluate_every, regulariser=regulariser)
-    network.load_state_dict(best["state"])
+    if best["state"] is not None:
+        network.load_state_dict(best["state"])
     for parameter in network.parameters():
         parameter.requires_grad_(True)
     network.eval()
     return candidate, best["mae"], best["step"], names
 
 
+def _user_scale(base: Preprocessor, recordings, config) -> Preprocessor:
+    return base.with_user_emg_scale(fitting_inputs(recordings)) if config.refit_normalisation else base
+
+
+def _ridge_refit(model, preprocessor, recordings, config) -> ForceModel:
+    ridge = RidgeBaseline(model.channel_names, model.ridge.active_channels, model.ridge.alpha,
+                          sample_rate=model.sample_rate)
+    ridge.fit(WindowSampler(prepare(recordings, preprocessor), model.window, config.seed).sequential(
+        hop=model.window // 2))
+    return ForceModel("ridge", preprocessor, ridge=ridge, train_config=model.train_config, history=model.history)
+
+
+def _refit_fine_tuning(model, preprocessor, recordings, config, trainable, progress, steps):
+    tuned, _, _, names = _fine_tune(model, preprocessor, recordings, None, config, trainable, progress, steps)
+    return tuned, {"best_step": steps, "trainable_tensors": len(names)}
+
+
+def _as_model(model: ForceModel, preprocessor: Preprocessor) -> ForceModel:
+    return ForceModel(model.kind, preprocessor, network=model.network, ridge=model.ridge,
+                      model_config=model.model_config, train_config=model.train_config, history=model.history)
+
+
 def calibrate(model: ForceModel, recordings, config: CalibrationConfig = CalibrationConfig(),
               progress: bool = True) -> ForceModel:
     """A new ForceModel for the user of `recordings` (which must carry fingertip force): the candidate
-    with the lowest held-out error (module docstring). Its history entry says what was chosen and why."""
+    with the lowest held-out error (module docstring), refitted on all of them. Its history entry says what
+    was chosen and why."""
     with_force = usable(recordings, needs_imu=model.uses_imu, purpose="calibration")
     for recording in with_force:
         model.check_channels(recording.channel_names)
@@ -169,7 +247,12 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
     users = sorted({r.user_id for r in with_force})
     minutes = sum(r.num_samples for r in with_force) / model.sample_rate / 60.0
     warnings = length_warnings(minutes)
-    fit, held_out = split_hold_out(with_force, model.window, config.hold_out_fraction)
+    folds = contact_folds(with_force, model.window)
+    split = "contact type: isolated presses and thumb-opposed grips, each held out while fitting on the other"
+    if not folds:
+        fit, held_out = split_hold_out(with_force, model.window, config.hold_out_fraction)
+        folds = [(fit, held_out)] if held_out else []
+        split = f"the last {config.hold_out_fraction:.0%} in time (the data does not have both presses and grips)"
     known_mains = tuple(sorted({r.mains_hz for r in with_force if r.mains_hz}))
     filters = model.preprocessor.filter_config
     if known_mains:
@@ -177,48 +260,51 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
 
         filters = replace(filters, mains_hz=known_mains)
     base = Preprocessor(model.channel_names, filters, model.preprocessor.stats)
-    refit = base.with_user_emg_scale(fitting_inputs(fit)) if config.refit_normalisation else base
+    refit = _user_scale(base, with_force, config)
     entry = {"stage": "calibrate", "users": users, "minutes": round(minutes, 2), "mains_hz": list(filters.mains_hz),
-             "held_out_minutes": round(sum(r.num_samples for r in held_out) / model.sample_rate / 60.0, 2),
+             "hold_out": split if folds else None,
+             "held_out_minutes": [round(sum(r.num_samples for r in held) / model.sample_rate / 60.0, 2)
+                                  for _, held in folds],
              "refit_normalisation": config.refit_normalisation, "max_steps": config.steps}
-    uncalibrated = ForceModel(model.kind, base, network=model.network, ridge=model.ridge,
-                              model_config=model.model_config, train_config=model.train_config, history=model.history)
-    scaled = ForceModel(model.kind, refit, network=model.network, ridge=model.ridge, model_config=model.model_config,
-                        train_config=model.train_config, history=model.history)
-    candidates = {"uncalibrated": (uncalibrated, {})}
+    uncalibrated = _as_model(model, base)
+    errors = {"uncalibrated": [held_out_mae(uncalibrated, held) for _, held in folds]}
+    final = {"uncalibrated": lambda: (uncalibrated, {})}  # each candidate refitted on all the data, when chosen
     if model.kind == "ridge":
-        ridge = RidgeBaseline(model.channel_names, model.ridge.active_channels, model.ridge.alpha,
-                              sample_rate=model.sample_rate)
-        ridge.fit(WindowSampler(prepare(fit, refit), model.window, config.seed).sequential(hop=model.window // 2))
-        candidates["refit"] = (ForceModel("ridge", refit, ridge=ridge, train_config=model.train_config,
-                                          history=model.history), {})
+        errors["refit"] = [held_out_mae(_ridge_refit(model, _user_scale(base, fit, config), fit, config), held)
+                           for fit, held in folds]
+        final["refit"] = lambda: (_ridge_refit(model, refit, with_force, config), {})
     else:
         configure_threads(config.threads)
         if config.refit_normalisation:
-            candidates["scale_refit"] = (scaled, {})
-        for trainable in TRAINABLE_CHOICES if config.trainable == "auto" else (config.trainable,):
-            if not held_out:
-                break
-            tuned, mae, step, names = _fine_tune(model, refit, fit, held_out, config, trainable, progress)
-            candidates[f"finetune_{trainable}"] = (tuned, {"held_out_mae_n": mae, "best_step": step,
-                                                           "trainable_tensors": len(names)})
-    if held_out:
-        errors = {name: info.get("held_out_mae_n", None) for name, (_, info) in candidates.items()}
-        errors = {name: value if value is not None else held_out_mae(candidates[name][0], held_out)
-                  for name, value in errors.items()}
-        chosen = min(errors, key=errors.get)
-        reason = (f"lowest MAE on the held-out last {config.hold_out_fraction:.0%} of the calibration data: "
-                  + ", ".join(f"{name} {value:.3f} N" for name, value in errors.items()))
-        entry["held_out_mae_n"] = {name: round(value, 4) for name, value in errors.items()}
+            errors["scale_refit"] = [held_out_mae(_as_model(model, _user_scale(base, fit, config)), held)
+                                     for fit, held in folds]
+            final["scale_refit"] = lambda: (_as_model(model, refit), {})
+        for trainable in (TRAINABLE_CHOICES if config.trainable == "auto" else (config.trainable,)) if folds else ():
+            tuned = [_fine_tune(model, _user_scale(base, fit, config), fit, held, config, trainable, progress)
+                     for fit, held in folds]
+            name = f"finetune_{trainable}"
+            errors[name] = [mae for _, mae, _, _ in tuned]
+            steps = int(round(np.mean([step for _, _, step, _ in tuned])))
+            final[name] = lambda trainable=trainable, steps=steps: _refit_fine_tuning(
+                model, refit, with_force, config, trainable, progress, steps)
+    if folds:
+        means = {name: float(np.mean(values)) for name, values in errors.items()}
+        safe = [name for name, values in errors.items()
+                if all(value <= plain for value, plain in zip(values, errors["uncalibrated"]))]
+        chosen = min(safe, key=means.get)
+        reason = (f"lowest mean held-out MAE over {len(folds)} fold(s) ({split}) among the candidates no worse "
+                  f"than the uncalibrated model on any fold ({', '.join(safe)}): "
+                  + ", ".join(f"{name} {value:.3f} N" for name, value in means.items()))
+        entry["held_out_mae_n"] = {name: round(value, 4) for name, value in means.items()}
+        entry["held_out_mae_n_per_fold"] = {name: [round(v, 4) for v in values] for name, values in errors.items()}
     else:
         chosen = "refit" if model.kind == "ridge" else ("scale_refit" if config.refit_normalisation else "uncalibrated")
         reason = (f"no calibration recording is long enough to hold out {config.hold_out_fraction:.0%} and still "
                   f"train on a window ({model.window / model.sample_rate:g} s) each: the scale refit, which "
                   "cannot over-fit a session, without fine-tuning")
         warnings.append(reason)
-    calibrated, info = candidates[chosen]
-    entry.update({"chosen": chosen, "reason": reason, "warnings": warnings,
-                  **{k: v for k, v in info.items() if k != "held_out_mae_n"}})
+    calibrated, info = final[chosen]()
+    entry.update({"chosen": chosen, "reason": reason, "warnings": warnings, **info})
     for warning in warnings:
         LOG.warning("%s", warning)
     return ForceModel(model.kind, calibrated.preprocessor, network=calibrated.network, ridge=calibrated.ridge,

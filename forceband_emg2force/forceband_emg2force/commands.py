@@ -219,11 +219,13 @@ def register(subparsers):
 
     calibrate = subparsers.add_parser(
         "calibrate", help="adapt a pre-trained checkpoint to one user (the ~15-minute calibration)",
-        description="Holds out the last 20%% of the user's calibration data and keeps whichever is best on it: "
-        "the model as it is, the per-channel EMG scale refitted, or a fine-tuning (all layers pulled toward the "
-        "pre-trained weights, or only the input stems, encoder norms and force head; both early-stopped on the "
-        "held-out error). Says what it chose and why; warns below 15 minutes of calibration data. A ridge "
-        "baseline checkpoint is kept or refitted by the same test.")
+        description="Chooses between the model as it is, the per-channel EMG scale refitted, or a fine-tuning "
+        "(all layers pulled toward the pre-trained weights, or only the input stems, encoder norms and force "
+        "head; both early-stopped) by holding out the session's isolated finger presses while fitting on its "
+        "pinches and grips, and the other way round (the last 20%% in time when it lacks either kind). Only a "
+        "candidate no worse than the uncalibrated model on both is chosen, and it is refitted on all the data. "
+        "Says what it chose and why; warns below 15 minutes of calibration data. A ridge baseline checkpoint "
+        "is kept or refitted by the same test.")
     calibrate.add_argument("--model", required=True, help="pre-trained checkpoint")
     calibrate.add_argument("--data", required=True, nargs="+", help="the user's calibration bag(s) or a directory")
     calibrate.add_argument("--out", required=True, help="user checkpoint to write")

@@ -13,8 +13,8 @@ from forceband_bags.dataset import read_session
 from forceband_bags.typestore import EMG_TYPE, FINGER_FORCES_TYPE
 from forceband_driver.schema import ANATOMICAL_CHANNELS, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU
 from forceband_emg2force import checkpoint
-from forceband_emg2force.calibrate import CalibrationConfig, calibrate
-from forceband_emg2force.data import DatasetError, load_recordings
+from forceband_emg2force.calibrate import CalibrationConfig, calibrate, contact_folds, contacts
+from forceband_emg2force.data import DatasetError, Recording, load_recordings
 from forceband_emg2force.evaluate import evaluate, force_metrics, markdown_table
 from forceband_emg2force.model import ModelConfig
 from forceband_emg2force.train import TrainConfig, pretrain
@@ -139,13 +139,42 @@ def test_calibration_chooses_by_held_out_error_and_warns_when_short(tmp_path, ca
     with caplog.at_level(logging.WARNING, logger="forceband_emg2force"):
         calibrated = calibrate(model, mine, CalibrationConfig(steps=6, evaluate_every=3, threads=1), progress=False)
     entry = calibrated.history[-1]
-    errors = entry["held_out_mae_n"]
+    errors, per_fold = entry["held_out_mae_n"], entry["held_out_mae_n_per_fold"]
     assert set(errors) == {"uncalibrated", "scale_refit", "finetune_all", "finetune_input_and_head"}
-    assert errors[entry["chosen"]] == min(errors.values()) <= errors["uncalibrated"]
+    safe = [name for name, folds in per_fold.items()
+            if all(value <= plain for value, plain in zip(folds, per_fold["uncalibrated"]))]
+    assert entry["chosen"] in safe and errors[entry["chosen"]] == min(errors[name] for name in safe)
+    assert errors[entry["chosen"]] <= errors["uncalibrated"]
     assert "held-out" in entry["reason"] and any("recommended 15 min" in r.getMessage() for r in caplog.records)
     ridge = pretrain([r for r in recordings if r.user_id == "user00"], ModelConfig(**TINY), QUICK,
                      tmp_path / "ridge.pt", kind="ridge")
     assert calibrate(ridge, mine, CalibrationConfig(threads=1)).history[-1]["chosen"] in ("uncalibrated", "refit")
+
+
+def test_calibration_holds_out_presses_while_fitting_grips_and_the_other_way_round():
+    """Tasks are not the protocol: the held-out data is another kind of contact, found from the fingertip
+    forces alone; data with one kind only falls back to holding out its end in time."""
+    n = 3000
+    force = np.zeros((5, n))
+    force[0, 100:400] = 6.0                                   # thumb alone
+    force[1, 700:1000], force[2, 700:1000] = 5.0, 0.8         # index, its neighbour dragged along
+    force[0, 1300:1600], force[1, 1300:1600] = 8.0, 8.0       # two-finger pinch
+    force[0, 1900:2200], force[1:, 1900:2200] = 10.0, 2.5     # five-finger grip: four fingers balance the thumb
+    force[1, 2260:2300] = 1.0                                 # within the same rest gap (< 0.5 s): same contact
+    force[1, 2600:2900] = 4.0                                 # index alone
+    recording = Recording(emg=np.zeros((8, n)), imu=np.zeros((10, n)), force=force,
+                          channel_names=tuple(ANATOMICAL_CHANNELS), kind="calibration")
+    pieces = contacts(recording, rest_samples=125)
+    assert [opposed for _, _, opposed in pieces] == [False, False, True, True, False]
+    assert pieces[0][0] == 0 and pieces[-1][1] == n and all(a[1] == b[0] for a, b in zip(pieces, pieces[1:]))
+    (grips, presses), (presses_again, grips_again) = contact_folds([recording], window=200)
+    assert [p.num_samples for p in grips] == [p.num_samples for p in grips_again]
+    assert [p.num_samples for p in presses] == [p.num_samples for p in presses_again]
+    assert sum(p.num_samples for p in grips + presses) == n
+    assert all(p.force[0].max() > 0 and p.force[1:].max() > 0 for p in grips)
+    assert all(p.force[0].max() == 0 or p.force[1:].max() == 0 for p in presses)
+    presses_only = recording.part(0, 1150, "")
+    assert contact_folds([presses_only], window=200) == []
 
 
 def test_daisy_band_trains_calibrates_evaluates_labels_and_streams(tmp_path):
