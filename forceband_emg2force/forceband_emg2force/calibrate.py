@@ -237,9 +237,9 @@ def _as_model(model: ForceModel, preprocessor: Preprocessor) -> ForceModel:
 
 def calibrate(model: ForceModel, recordings, config: CalibrationConfig = CalibrationConfig(),
               progress: bool = True) -> ForceModel:
-    """A new ForceModel for the user of `recordings` (which must carry fingertip force): the candidate
-    with the lowest held-out error (module docstring), refitted on all of them. Its history entry says what
-    was chosen and why."""
+    """A new ForceModel for the user of `recordings` (which must carry fingertip force): of the candidates no
+    worse than the uncalibrated model on any fold, the one with the lowest mean held-out error (module
+    docstring), refitted on all of them. Its history entry says what was chosen and why."""
     with_force = usable(recordings, needs_imu=model.uses_imu, purpose="calibration")
     for recording in with_force:
         model.check_channels(recording.channel_names)
