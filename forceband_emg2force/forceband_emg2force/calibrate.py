@@ -261,6 +261,7 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
         filters = replace(filters, mains_hz=known_mains)
     base = Preprocessor(model.channel_names, filters, model.preprocessor.stats)
     refit = _user_scale(base, with_force, config)
+    fold_scales = [_user_scale(base, fit, config) for fit, _ in folds]
     entry = {"stage": "calibrate", "users": users, "minutes": round(minutes, 2), "mains_hz": list(filters.mains_hz),
              "hold_out": split if folds else None,
              "held_out_minutes": [round(sum(r.num_samples for r in held) / model.sample_rate / 60.0, 2)
@@ -270,18 +271,18 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
     errors = {"uncalibrated": [held_out_mae(uncalibrated, held) for _, held in folds]}
     final = {"uncalibrated": lambda: (uncalibrated, {})}  # each candidate refitted on all the data, when chosen
     if model.kind == "ridge":
-        errors["refit"] = [held_out_mae(_ridge_refit(model, _user_scale(base, fit, config), fit, config), held)
-                           for fit, held in folds]
+        errors["refit"] = [held_out_mae(_ridge_refit(model, scale, fit, config), held)
+                           for (fit, held), scale in zip(folds, fold_scales)]
         final["refit"] = lambda: (_ridge_refit(model, refit, with_force, config), {})
     else:
         configure_threads(config.threads)
         if config.refit_normalisation:
-            errors["scale_refit"] = [held_out_mae(_as_model(model, _user_scale(base, fit, config)), held)
-                                     for fit, held in folds]
+            errors["scale_refit"] = [held_out_mae(_as_model(model, scale), held)
+                                     for (_, held), scale in zip(folds, fold_scales)]
             final["scale_refit"] = lambda: (_as_model(model, refit), {})
         for trainable in (TRAINABLE_CHOICES if config.trainable == "auto" else (config.trainable,)) if folds else ():
-            tuned = [_fine_tune(model, _user_scale(base, fit, config), fit, held, config, trainable, progress)
-                     for fit, held in folds]
+            tuned = [_fine_tune(model, scale, fit, held, config, trainable, progress)
+                     for (fit, held), scale in zip(folds, fold_scales)]
             name = f"finetune_{trainable}"
             errors[name] = [mae for _, mae, _, _ in tuned]
             steps = int(round(np.mean([step for _, _, step, _ in tuned])))
