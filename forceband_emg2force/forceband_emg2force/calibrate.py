@@ -15,10 +15,16 @@ the uncalibrated model's), so calibration is a choice made on data it did not tr
   there, against 0.609 N for the scale refit), which on that user's task sessions gave 0.971 N against
   0.733 N for the scale refit and 0.752 N uncalibrated. Without both kinds of contact the end in time
   is held out instead;
-- candidates, each fitted on the fold's fitting part:
+- candidates, each fitted on the fold's fitting part (its fingertip forces; every fold is normalised with
+  the whole session's EMG scale, see scale refit):
     uncalibrated        the pre-trained model as it is;
     scale refit         the per-channel EMG scale refitted on the user's data (channel gains), weights as
-                        they are;
+                        they are. The scale needs no force and the calibrated model runs with the whole
+                        session's, so every fold is scored with that one: refitted on a fold's part alone it
+                        came out 20-40 % off per channel (a channel's RMS depends on the mix of contacts it
+                        is taken over), which on out/table2_r10's demonstrator scored the scale refit 0.449 /
+                        0.910 N against 0.681 / 0.666 N uncalibrated, where the session's scale scores 0.484
+                        / 0.621 N;
     fine-tune all       every layer, from the scale refit, with an L2 pull toward the pre-trained weights
                         (L2-SP: the pre-trained solution is the prior) and early stopping on the held-out
                         error;
@@ -261,7 +267,6 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
         filters = replace(filters, mains_hz=known_mains)
     base = Preprocessor(model.channel_names, filters, model.preprocessor.stats)
     refit = _user_scale(base, with_force, config)
-    fold_scales = [_user_scale(base, fit, config) for fit, _ in folds]
     entry = {"stage": "calibrate", "users": users, "minutes": round(minutes, 2), "mains_hz": list(filters.mains_hz),
              "hold_out": split if folds else None,
              "held_out_minutes": [round(sum(r.num_samples for r in held) / model.sample_rate / 60.0, 2)
@@ -271,18 +276,15 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
     errors = {"uncalibrated": [held_out_mae(uncalibrated, held) for _, held in folds]}
     final = {"uncalibrated": lambda: (uncalibrated, {})}  # each candidate refitted on all the data, when chosen
     if model.kind == "ridge":
-        errors["refit"] = [held_out_mae(_ridge_refit(model, scale, fit, config), held)
-                           for (fit, held), scale in zip(folds, fold_scales)]
+        errors["refit"] = [held_out_mae(_ridge_refit(model, refit, fit, config), held) for fit, held in folds]
         final["refit"] = lambda: (_ridge_refit(model, refit, with_force, config), {})
     else:
         configure_threads(config.threads)
         if config.refit_normalisation:
-            errors["scale_refit"] = [held_out_mae(_as_model(model, scale), held)
-                                     for (_, held), scale in zip(folds, fold_scales)]
+            errors["scale_refit"] = [held_out_mae(_as_model(model, refit), held) for _, held in folds]
             final["scale_refit"] = lambda: (_as_model(model, refit), {})
         for trainable in (TRAINABLE_CHOICES if config.trainable == "auto" else (config.trainable,)) if folds else ():
-            tuned = [_fine_tune(model, scale, fit, held, config, trainable, progress)
-                     for (fit, held), scale in zip(folds, fold_scales)]
+            tuned = [_fine_tune(model, refit, fit, held, config, trainable, progress) for fit, held in folds]
             name = f"finetune_{trainable}"
             errors[name] = [mae for _, mae, _, _ in tuned]
             steps = int(round(np.mean([step for _, _, step, _ in tuned])))

@@ -13,11 +13,13 @@ from forceband_bags.dataset import read_session
 from forceband_bags.typestore import EMG_TYPE, FINGER_FORCES_TYPE
 from forceband_driver.schema import ANATOMICAL_CHANNELS, TOPIC_EMG, TOPIC_FINGERTIP_FORCE, TOPIC_IMU
 from forceband_emg2force import checkpoint
-from forceband_emg2force.calibrate import CalibrationConfig, calibrate, contact_folds, contacts
+from forceband_emg2force.calibrate import (HOLD_OUT_FRACTION, CalibrationConfig, calibrate, contact_folds, contacts,
+                                          held_out_mae, split_hold_out)
+from forceband_emg2force.checkpoint import ForceModel
 from forceband_emg2force.data import DatasetError, Recording, load_recordings
 from forceband_emg2force.evaluate import evaluate, force_metrics, markdown_table
 from forceband_emg2force.model import ModelConfig
-from forceband_emg2force.train import TrainConfig, pretrain
+from forceband_emg2force.train import TrainConfig, fitting_inputs, pretrain
 
 TINY = {"d_model": 16, "heads": 2, "feedforward": 32, "decoder_layers": 1, "dropout": 0.0}
 QUICK = TrainConfig(steps=2, batch_size=4, threads=1, log_every=1)
@@ -146,6 +148,10 @@ def test_calibration_chooses_by_held_out_error_and_warns_when_short(tmp_path, ca
     assert entry["chosen"] in safe and errors[entry["chosen"]] == min(errors[name] for name in safe)
     assert errors[entry["chosen"]] <= errors["uncalibrated"]
     assert "held-out" in entry["reason"] and any("recommended 15 min" in r.getMessage() for r in caplog.records)
+    folds = contact_folds(mine, model.window) or [split_hold_out(mine, model.window, HOLD_OUT_FRACTION)]
+    session_scale = ForceModel(model.kind, calibrated.preprocessor.with_user_emg_scale(fitting_inputs(mine)),
+                               network=model.network, model_config=model.model_config)
+    assert per_fold["scale_refit"] == pytest.approx([held_out_mae(session_scale, held) for _, held in folds], abs=2e-4)
     ridge = pretrain([r for r in recordings if r.user_id == "user00"], ModelConfig(**TINY), QUICK,
                      tmp_path / "ridge.pt", kind="ridge")
     assert calibrate(ridge, mine, CalibrationConfig(threads=1)).history[-1]["chosen"] in ("uncalibrated", "refit")
