@@ -172,10 +172,12 @@ def length_warnings(minutes: float) -> list:
             f"the calibration is more reliable and fine-tuning can adapt the model without fitting one session"]
 
 
-def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress, steps=None):
+def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress, steps=None, start_mae=None):
     """Fine-tune from `model`'s weights with preprocessing `preprocessor`; -> (model at the best held-out
-    step, best MAE, best step, trainable names). Step 0 (no fine-tuning) is a check like any other.
-    held_out None: `steps` steps without checks, the last weights kept (the refit on all the data)."""
+    step, best MAE, best step, trainable names). Step 0 (no fine-tuning) is a check like any other: its
+    held-out MAE is start_mae, which the caller has measured already (the weights as they are with this
+    preprocessing, shared by every fine-tuning of a fold). held_out None: `steps` steps without checks, the
+    last weights kept (the refit on all the data)."""
     import torch
 
     network = copy.deepcopy(model.network)
@@ -187,7 +189,7 @@ def _fine_tune(model, preprocessor, fit, held_out, config, trainable, progress, 
     steps = config.steps if steps is None else steps
     best = {"mae": float("nan"), "step": steps, "state": None, "stale": 0}
     if held_out is not None:
-        best.update(mae=held_out_mae(candidate, held_out), step=0, state=copy.deepcopy(network.state_dict()))
+        best.update(mae=start_mae, step=0, state=copy.deepcopy(network.state_dict()))
 
     def regulariser():
         return config.anchor * sum(((parameters[n] - a) ** 2).sum() for n, a in anchors.items())
@@ -280,11 +282,15 @@ def calibrate(model: ForceModel, recordings, config: CalibrationConfig = Calibra
         final["refit"] = lambda: (_ridge_refit(model, refit, with_force, config), {})
     else:
         configure_threads(config.threads)
+        scaled = _as_model(model, refit)
+        as_they_are = ([held_out_mae(scaled, held) for _, held in folds] if config.refit_normalisation
+                       else errors["uncalibrated"])
         if config.refit_normalisation:
-            errors["scale_refit"] = [held_out_mae(_as_model(model, refit), held) for _, held in folds]
-            final["scale_refit"] = lambda: (_as_model(model, refit), {})
+            errors["scale_refit"] = as_they_are
+            final["scale_refit"] = lambda: (scaled, {})
         for trainable in (TRAINABLE_CHOICES if config.trainable == "auto" else (config.trainable,)) if folds else ():
-            tuned = [_fine_tune(model, refit, fit, held, config, trainable, progress) for fit, held in folds]
+            tuned = [_fine_tune(model, refit, fit, held, config, trainable, progress, start_mae=start)
+                     for (fit, held), start in zip(folds, as_they_are)]
             name = f"finetune_{trainable}"
             errors[name] = [mae for _, mae, _, _ in tuned]
             steps = int(round(np.mean([step for _, _, step, _ in tuned])))
