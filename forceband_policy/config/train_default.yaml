@@ -5,6 +5,7 @@ chunk_size: 50             # K action steps per chunk (5 s at 10 fps)
 n_action_steps: 10         # executed before re-planning (1 s at 10 fps)
 history_steps: 10          # the state this many frames earlier is an input too (0 = none)
 action_positions: object   # chunk positions as offsets from the tracked object at its start (or relative, absolute)
+planar_log_scale_m: 0.02   # the flow sees table-plane positions as sign(x) ln(1 + |x| / 0.02 m): mm at the grasp (0 = linear)
 image_height: 96
 image_width: 128
 encoder: cnn               # cnn (from scratch) or dinov3 (needs pretrained_dir)

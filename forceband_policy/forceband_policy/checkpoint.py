@@ -13,7 +13,7 @@ from forceband_policy.configuration import ConfigError, PolicyConfig
 from forceband_policy.model import FlowMatchingPolicy
 from forceband_policy.processor import PolicyProcessor
 
-FORMAT = "forceband-policy/4"
+FORMAT = "forceband-policy/5"
 """4: the earlier state among the inputs (config.history_steps: the relation features' width); 3: the training
 episodes' T_base_scene rotation among the processor's buffers (object-relative chunks, the scene check); 2:
 relative chunk positions and the relation token. Older checkpoints are refused."""

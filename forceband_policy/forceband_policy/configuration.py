@@ -66,6 +66,15 @@ class PolicyConfig:
     for relative, a lead within noise (forceband_policy/README.md). Rotations, g and f stay absolute (the grasp
     yaw is the object's yaw, read off its token)."""
 
+    planar_log_scale_m: float = 0.02
+    """> 0: the flow works on a chunk's table-plane positions (in the action frame) through the symmetric log
+    sign(x) * ln(1 + |x| / this) before range normalisation (DreamerV3's symlog), so that millimetres near the
+    action frame's origin (the grasp point, with object offsets) weigh in the loss as centimetres across the
+    table do; range-normalised metres give the jaws' few millimetres 1 % of a unit. 0 = linear. Measured on the
+    reduced Table-2 true-force set (30 demonstrations, table2_small_policy.yaml, 1500 steps, the 40 layouts of
+    sim-eval --trials 20), training seeds 0 and 1: 15 + 20 of 80 picked and placed and 10 + 18 squeezed, 9 + 6
+    missed grasps, against 17 + 2, 11 + 1 and 12 + 19 linear (forceband_policy/README.md)."""
+
     image_height: int = 96
     image_width: int = 128
     encoder: str = "cnn"
@@ -144,7 +153,6 @@ class PolicyConfig:
     """Training only: while the object is lifted, the observed hand and object are moved together by up to 2x
     this per axis (never below the table) while the chunk keeps the demonstrated targets
     (processor.perturb_carry); 0 turns it off."""
-
     seed: int = 0
     steps: int = 6000
     batch_size: int = 32
@@ -172,6 +180,10 @@ class PolicyConfig:
         need(self.variant in VARIANTS, f"variant={self.variant!r}: use one of {VARIANTS}")
         need(self.action_positions in POSITION_FRAMES,
              f"action_positions={self.action_positions!r}: use one of {POSITION_FRAMES}")
+        need(self.planar_log_scale_m >= 0 and (self.planar_log_scale_m == 0 or self.action_positions != "absolute"),
+             f"planar_log_scale_m={self.planar_log_scale_m}: must be >= 0; with action_positions=absolute set it "
+             "to 0 (it gives resolution near the action frame's origin, which in the base frame is nowhere in "
+             "particular)")
         need(self.chunk_size >= 1, f"chunk_size={self.chunk_size}: must be >= 1")
         need(1 <= self.n_action_steps <= max(1, self.chunk_size),
              f"n_action_steps={self.n_action_steps}: must be within 1..chunk_size ({self.chunk_size})")

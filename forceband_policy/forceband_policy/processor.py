@@ -60,6 +60,13 @@ FINE_OFFSET_SCALE_M = 0.02
 centimetres of the object or the target, which range-normalised offsets over the whole table lack."""
 
 
+PLANAR = slice(POSITION.start, POSITION.start + 2)
+"""Action columns of the table-plane position (base x, y)."""
+PLANAR_LOG_LIMIT = 20.0
+"""The symmetric log's inverse takes at most this (metres x e^20 / scale: never inf, and the workspace clip
+applies after), whatever a diverging network emits."""
+
+
 HISTORY_COLUMNS = 5
 """Relation columns of the earlier state (config.history_steps): the TCP's displacement since (3), its g and f."""
 
@@ -344,10 +351,21 @@ class PolicyProcessor(nn.Module):
 
     def to_action_frame(self, action, origin):
         """Raw actions (M, 11) with their chunks' origins (M, 3), or chunks (B, K, 11) with (B, 3) -> the
-        frame the flow works in: positions minus the origin."""
-        return self._shift_positions(action, origin, -1.0)
+        frame the flow works in: positions minus the origin, the planar ones through the symmetric log
+        (config.planar_log_scale_m)."""
+        action = self._shift_positions(action, origin, -1.0)
+        scale = self.config.planar_log_scale_m
+        if scale > 0:
+            planar = action[..., PLANAR]
+            action[..., PLANAR] = torch.sign(planar) * torch.log1p(planar.abs() / scale)
+        return action
 
     def from_action_frame(self, action, origin):
+        scale = self.config.planar_log_scale_m
+        if scale > 0:
+            action = action.clone()
+            planar = action[..., PLANAR].clamp(-PLANAR_LOG_LIMIT, PLANAR_LOG_LIMIT)
+            action[..., PLANAR] = torch.sign(planar) * scale * torch.expm1(planar.abs())
         return self._shift_positions(action, origin, 1.0)
 
     @staticmethod

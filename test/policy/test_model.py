@@ -150,7 +150,7 @@ def test_relative_positions_are_offsets_from_the_chunk_start(toy):
     actions = torch.from_numpy(chunks)
     tokens, state = torch.from_numpy(frames.tokens[frames.starts]), torch.from_numpy(frames.state[frames.starts])
     relative = _policy(toy.tiny_config(action_positions="relative"), frames).processor
-    absolute = _policy(toy.tiny_config(action_positions="absolute"), frames).processor
+    absolute = _policy(toy.tiny_config(action_positions="absolute", planar_log_scale_m=0.0), frames).processor
     moved = state.clone()
     moved[:, :3] += torch.tensor([0.1, -0.05, 0.02])
     shifted = actions.clone()
@@ -188,6 +188,34 @@ def test_object_positions_are_offsets_from_the_tracked_object_turned_into_the_ba
     out = processor.postprocess(targets, object_moved, state)[..., :3]
     torch.testing.assert_close(out, actions[..., :3] + torch.tensor([0.03, 0.02, 0.0], dtype=out.dtype),
                                atol=1e-5, rtol=0)
+
+
+def test_planar_positions_through_the_symmetric_log_resolve_millimetres_at_the_grasp_and_come_back(toy):
+    frames = _frames(toy, episodes=3)
+    chunks, _ = frames.chunk(frames.starts, 4)
+    actions = torch.from_numpy(chunks)
+    tokens, state = torch.from_numpy(frames.tokens[frames.starts]), torch.from_numpy(frames.state[frames.starts])
+    linear = _policy(toy.tiny_config(action_positions="object", planar_log_scale_m=0.0), frames).processor
+    logged = _policy(toy.tiny_config(action_positions="object"), frames).processor
+    for processor in (linear, logged):   # the chunk comes back from the flow's space
+        out = processor.postprocess(processor.action_targets(actions, tokens, state), tokens, state)
+        torch.testing.assert_close(out[..., :3], actions[..., :3].to(out.dtype), atol=1e-5, rtol=0)
+    # 5 mm beside the tracked object, against 5 mm beside a point 30 cm from it
+    origin = linear.action_origin(tokens[:1], state[:1])[0]
+    near, far = torch.zeros((1, 4, 11)), torch.zeros((1, 4, 11))
+    near[0, :, :3] = origin + torch.tensor([[0.0, 0.0, 0.06], [0.005, 0.0, 0.06], [0.0, 0.0, 0.06], [0.0, 0.0, 0.06]])
+    far[0, :, :3] = origin + torch.tensor([[0.3, 0.0, 0.06], [0.305, 0.0, 0.06], [0.3, 0.0, 0.06], [0.3, 0.0, 0.06]])
+
+    def step(processor, chunk):
+        target = processor.action_targets(chunk, tokens[:1], state[:1])[0]
+        return float(target[1, 0] - target[0, 0])
+
+    assert step(logged, near) > 3 * step(linear, near)
+    assert step(logged, far) < step(logged, near) / 5
+    wild = torch.full((1, 4, 11), 1e6)
+    assert torch.isfinite(logged.postprocess(wild, tokens[:1], state[:1])).all()
+    with pytest.raises(ConfigError, match="planar_log_scale_m=0.02: .*with action_positions=absolute set it to 0"):
+        PolicyConfig(action_positions="absolute")
 
 
 def test_the_baselines_change_only_what_the_action_head_is_trained_on(toy):
