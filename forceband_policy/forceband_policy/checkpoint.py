@@ -14,7 +14,8 @@ from forceband_policy.model import FlowMatchingPolicy
 from forceband_policy.processor import PolicyProcessor
 
 FORMAT = "forceband-policy/5"
-"""4: the earlier state among the inputs (config.history_steps: the relation features' width); 3: the training
+"""5: the planar symmetric log (config.planar_log_scale_m: what the action statistics are taken over); 4: the
+earlier state among the inputs (config.history_steps: the relation features' width); 3: the training
 episodes' T_base_scene rotation among the processor's buffers (object-relative chunks, the scene check); 2:
 relative chunk positions and the relation token. Older checkpoints are refused."""
 

@@ -153,6 +153,7 @@ class PolicyConfig:
     """Training only: while the object is lifted, the observed hand and object are moved together by up to 2x
     this per axis (never below the table) while the chunk keeps the demonstrated targets
     (processor.perturb_carry); 0 turns it off."""
+
     seed: int = 0
     steps: int = 6000
     batch_size: int = 32

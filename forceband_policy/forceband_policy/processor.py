@@ -5,8 +5,9 @@ The statistics are buffers of `PolicyProcessor`, so they live in the checkpoint'
 weights (diffusion_policy's normalizer habit): a checkpoint needs nothing beside it.
 
 Conventions (diffusion_policy's for pose actions): positions, in the chunk's action frame (config.action_positions:
-the base frame, or offsets from the TCP or from the tracked object observed at the chunk's start), are
-range-normalised to [-1, 1] over the training chunks; r6D columns pass through
+the base frame, or offsets from the TCP or from the tracked object observed at the chunk's start; the table-plane
+ones through the symmetric log of config.planar_log_scale_m), are range-normalised to [-1, 1] over the training
+chunks; r6D columns pass through
 (already within [-1, 1], and scaling them per column would break their unit length); g is range-normalised over
 [0, 1]; f over its observed range. Tokens: every position, scalar and
 force column is range-normalised per token row (the hand row and each entity row have their own ranges); the
@@ -63,8 +64,8 @@ centimetres of the object or the target, which range-normalised offsets over the
 PLANAR = slice(POSITION.start, POSITION.start + 2)
 """Action columns of the table-plane position (base x, y)."""
 PLANAR_LOG_LIMIT = 20.0
-"""The symmetric log's inverse takes at most this (metres x e^20 / scale: never inf, and the workspace clip
-applies after), whatever a diverging network emits."""
+"""The symmetric log's inverse clamps its argument to +-this (at most scale * e^20 metres, finite, and the
+workspace clip applies after), whatever a diverging network emits."""
 
 
 HISTORY_COLUMNS = 5
