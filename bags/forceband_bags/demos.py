@@ -16,7 +16,7 @@ from forceband_bags import messages
 from forceband_bags.dataset import DatasetError, _blocks_to_grid, _metadata_text, _read_topics, read_metadata
 from forceband_bags.session import SESSION_TOPIC
 from forceband_driver.schema import (FINGERS, TOPIC_CAMERA, TOPIC_CAMERA_DEPTH, TOPIC_FINGER_FORCES_ESTIMATED,
-                                     TOPIC_HAND_KEYPOINTS, TOPIC_OBJECT_POSES)
+                                     TOPIC_HAND_KEYPOINTS, TOPIC_OBJECT_POSES, grip_force)
 
 
 TRUTH_SUFFIX = ".truth.npz"
@@ -103,7 +103,7 @@ class FingerForceTrack:
     @property
     def grip_force_n(self) -> np.ndarray:
         """f = mean(thumb, index): the grip force channel of the tokens and actions."""
-        return self.force[:, [FINGERS.index("thumb"), FINGERS.index("index")]].mean(axis=1)
+        return grip_force(self.force)
 
 
 @dataclasses.dataclass

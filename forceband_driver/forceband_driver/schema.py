@@ -1,4 +1,5 @@
 """The facts every ForceBand package shares. Nothing else in the tree restates these numbers or names."""
+import numpy as np
 
 SAMPLE_RATE_HZ = 250.0
 """Cyton, IMU and fingertip sensors all sample at 250 Hz (paper section 3)."""
@@ -8,6 +9,14 @@ ANATOMICAL_CHANNELS = ("EPB", "ED", "EPL", "EI", "FDP", "FDS", "FCR", "FPL")
 
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 """Column order of every per-finger force array and of FingerForces.force rows."""
+GRIP_FINGERS = ("thumb", "index")
+"""The pinch's fingers: the gripper's one force f is their mean (grip_force)."""
+
+
+def grip_force(finger_forces):
+    """(..., 5) per-finger forces in FINGERS order -> (...) f = mean(thumb, index), the grip force channel of
+    the tokens and actions (a two-jaw gripper has one force where the pinch has two fingertips)."""
+    return np.asarray(finger_forces)[..., [FINGERS.index(finger) for finger in GRIP_FINGERS]].mean(axis=-1)
 
 IMU_CHANNELS = (
     "accel_x", "accel_y", "accel_z",

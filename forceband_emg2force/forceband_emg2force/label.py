@@ -679,12 +679,12 @@ def label_bag(in_bag, out_bag, model: ForceModel, hop: int = None, progress: boo
         (staging / "metadata.yaml").write_text(yaml.safe_dump(merged, sort_keys=False, default_flow_style=False))
         if out_bag.exists():
             raise LabelError(f"{out_bag} appeared while labeling: choose a new output path")
+        _carry_truth(in_bag, out_bag)  # before the bag appears: a labeled bag on disk always has its truth file
         os.rename(staging, out_bag)
     except BaseException:
         copier.join()
         shutil.rmtree(staging, ignore_errors=True)  # never leave half a labeled bag behind
         raise
-    _carry_truth(in_bag, out_bag)
     return summary
 
 

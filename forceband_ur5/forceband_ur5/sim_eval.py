@@ -42,7 +42,7 @@ from forceband_retarget.rotations import from_r6d
 from forceband_ur5.controller import CLOSE_THRESHOLD, ControllerConfig, ControllerInput, ForceController
 from forceband_ur5.plans import PLAN_KINDS, STAGES, EndEffectorAction, ScriptedPlan
 from forceband_ur5.world.gripper import FORCE_RANGE_N, SPEED_RANGE_MM_S, STROKE_MM, GripperCommand
-from forceband_ur5.world.scene import LIFTED_HEIGHT_M, PickPlaceWorld, TrialConditions
+from forceband_ur5.world.scene import LIFTED_HEIGHT_M, SLIPPED, PickPlaceWorld, TrialConditions
 
 CONTROL_RATE_HZ = 100.0
 WORLD_SUBSTEPS = 2
@@ -58,6 +58,8 @@ SETTLE_AFTER_S = 1.0
 MAX_PAUSED_S = 10.0
 """World time a trial may spend with the policy paused (a pre-grasp that never settles) before it is cut off."""
 TRANSPORT_START_M = 0.02
+FAILURE_COUNTS = ("missed", "dropped", "dropped_slipped", "crushed")
+"""Per-object failure tallies that a row's total sums as well (the tables show missed / dropped (slipped))."""
 EVAL_SEED_STREAM = 0x5E7A1
 """The first word of every evaluation trial's seed sequence: simulate-demos seeds its layouts otherwise."""
 
@@ -78,6 +80,8 @@ class TrialResult:
     demonstrated_squeeze_n: object
     placement: dict = field(default_factory=dict)
     miss_reason: str = ""
+    drop_cause: str = ""
+    """How a dropped object left the grasp: world.scene.SLIPPED (the grip could not carry it) or LET_GO."""
     non_finite_actions: int = 0
     """Actions the driver produced that were not finite (held as the last finite one, never executed)."""
     policy_errors: list = field(default_factory=list)
@@ -219,7 +223,8 @@ def rollout(world: PickPlaceWorld, driver, kind: str, label: str, seed: int,
         demonstrated_squeeze_n=obj.squeeze_force_n,
         placement={"object_xy": list(placement.object_xy), "object_yaw": placement.object_yaw,
                    "target_xy": list(placement.target_xy)},
-        miss_reason=world.miss_reason, non_finite_actions=non_finite, trace=trace)
+        miss_reason=world.miss_reason, drop_cause=world.release_cause if world.dropped else "",
+        non_finite_actions=non_finite, trace=trace)
 
 
 def run_trial(object_name: str, kind: str, seed: int, config: ControllerConfig = ControllerConfig(),
@@ -239,6 +244,8 @@ class Row:
     checkpoint: str = None
     temporal_ensemble_coeff: float = None
     """A learned row's chunk execution (forceband_policy.runtime.ChunkExecutor; None: the newest chunk alone)."""
+    noise_scale: float = None
+    """A learned row's flow noise scale (forceband_policy.runtime.PolicyRunner; None: its default)."""
 
 
 def run_row_trial(row: Row, object_name: str, seed: int, config: ControllerConfig, keep_trace: bool,
@@ -249,7 +256,7 @@ def run_row_trial(row: Row, object_name: str, seed: int, config: ControllerConfi
     from forceband_ur5.policy_driver import PolicyDriver
 
     driver = PolicyDriver(row.checkpoint, world, seed=seed, video_path=video_path,
-                          temporal_ensemble_coeff=row.temporal_ensemble_coeff)
+                          temporal_ensemble_coeff=row.temporal_ensemble_coeff, noise_scale=row.noise_scale)
     try:
         result = rollout(world, driver, row.executor, row.label, seed, config, keep_trace, on_step=driver.on_step)
     finally:
@@ -288,6 +295,7 @@ def summarize(results, objects, labels):
                 "pick_place": sum(r.pick_place_success for r in mine),
                 "squeeze": None if any(s is None for s in squeeze) else sum(squeeze),
                 "missed": sum(r.missed for r in mine), "dropped": sum(r.dropped for r in mine),
+                "dropped_slipped": sum(r.drop_cause == SLIPPED for r in mine),
                 "crushed": sum(r.crushed for r in mine),
                 "non_finite_actions": sum(r.non_finite_actions for r in mine),
                 "median_hold_n": float(np.median([r.hold_force_n for r in mine])),
@@ -296,7 +304,8 @@ def summarize(results, objects, labels):
         row["total"] = {"trials": sum(c["trials"] for c in row.values()),
                         "pick_place": sum(c["pick_place"] for c in row.values()),
                         "squeeze": sum(c["squeeze"] or 0 for c in row.values()),
-                        "squeeze_trials": sum(c["trials"] for c in row.values() if c["squeeze"] is not None)}
+                        "squeeze_trials": sum(c["trials"] for c in row.values() if c["squeeze"] is not None),
+                        **{key: sum(c[key] for c in row.values()) for key in FAILURE_COUNTS}}
         table[label] = row
     return table
 
@@ -311,17 +320,23 @@ def _total(row) -> str:
     return f"{total['pick_place']}/{total['trials']} - {total['squeeze']}/{total['squeeze_trials']}"
 
 
+def _failures(row) -> str:
+    total = row["total"]
+    return f"{total['missed']} / {total['dropped']} ({total['dropped_slipped']})"
+
+
 def table_text(table, objects) -> str:
     """The Table-2 layout: 'pick-and-place - squeeze' successes per object, and the totals."""
     width = max(11, *(len(n) + 1 for n in objects))
     label_width = max(12, *(len(label) + 2 for label in table))
-    lines = ["Object".ljust(label_width) + "".join(n.rjust(width) for n in objects) + "total".rjust(14),
+    lines = ["Object".ljust(label_width) + "".join(n.rjust(width) for n in objects) + "total".rjust(14)
+             + "missed / dropped (slipped)".rjust(28),
              "Weight (g)".ljust(label_width) + "".join(f"{OBJECTS[n].weight_g:g}".rjust(width) for n in objects),
              "Width (mm)".ljust(label_width) + "".join(
                  f"{OBJECTS[n].width_at_20n_mm:g}~{OBJECTS[n].contact_width_mm:g}".rjust(width) for n in objects)]
     for label, row in table.items():
         lines.append(label.ljust(label_width) + "".join(_cell(row[name]).rjust(width) for name in objects)
-                     + _total(row).rjust(14))
+                     + _total(row).rjust(14) + _failures(row).rjust(28))
     trials = next(iter(next(iter(table.values())).values()))["trials"]
     lines.append(f"(pick-and-place - squeeze successes out of {trials} trials; oracle = scripted plan)")
     return "\n".join(lines)
@@ -329,10 +344,12 @@ def table_text(table, objects) -> str:
 
 def table_markdown(table, objects) -> str:
     """The same table as GitHub markdown (README, table2.md)."""
-    lines = ["| | " + " | ".join(name.replace("_", " ") for name in objects) + " | total |",
-             "|---|" + "---|" * (len(objects) + 1)]
+    lines = ["| | " + " | ".join(name.replace("_", " ") for name in objects)
+             + " | total | missed / dropped (slipped) |",
+             "|---|" + "---|" * (len(objects) + 2)]
     for label, row in table.items():
-        lines.append(f"| {label} | " + " | ".join(_cell(row[name]) for name in objects) + f" | {_total(row)} |")
+        lines.append(f"| {label} | " + " | ".join(_cell(row[name]) for name in objects)
+                     + f" | {_total(row)} | {_failures(row)} |")
     return "\n".join(lines)
 
 

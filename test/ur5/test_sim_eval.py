@@ -85,6 +85,32 @@ def test_continuous_gripper_is_unreliable_on_rigid_objects():
     assert sum(r.squeeze_success for r in force_aware) > sum(r.squeeze_success for r in rigid)
 
 
+def test_a_hold_that_eases_during_the_carry_is_tallied_as_a_slip():
+    """A force plan whose target falls to 1.5 N once the object is lifted (the learned policies' weak hold):
+    held by the controller (above its release threshold) but too weak to carry mustard, so it slides out."""
+    from forceband_ur5.controller import RELEASE_REQUEST_FORCE_N
+    from forceband_ur5.plans import EndEffectorAction
+    from forceband_ur5.sim_eval import FAILURE_COUNTS, PlanDriver, make_world, rollout, summarize
+    from forceband_ur5.world.scene import SLIPPED
+
+    class EasingDriver(PlanDriver):
+        def action(self, tau, world):
+            action = super().action(tau, world)
+            if world.object_z > 0.03 and action.force_n > 0.0:
+                return EndEffectorAction(action.position_m, action.rotation_6d, action.aperture, 1.5)
+            return action
+
+    assert 1.5 > RELEASE_REQUEST_FORCE_N
+    world = make_world("mustard", 0)
+    eased = rollout(world, EasingDriver("force", world), "force", "eased", 0, keep_trace=False)
+    steady = run_trial("mustard", "force", 0, keep_trace=False)
+    assert eased.dropped and eased.drop_cause == SLIPPED and not eased.pick_place_success
+    assert not steady.dropped and steady.drop_cause == ""
+    table = summarize([eased, steady], ["mustard"], ["eased", "force"])
+    assert table["eased"]["total"]["dropped_slipped"] == 1 and table["force"]["total"]["dropped"] == 0
+    assert set(FAILURE_COUNTS) <= set(table["eased"]["total"])
+
+
 def test_sim_eval_command_writes_table_json_and_png(tmp_path):
     completed = subprocess.run(
         [sys.executable, "-m", "forceband_driver.forceband_cli", "sim-eval", "--controller", "force",
@@ -95,6 +121,7 @@ def test_sim_eval_command_writes_table_json_and_png(tmp_path):
     report = json.loads((tmp_path / "sim_eval.json").read_text())
     assert report["table"]["oracle force"]["mustard"]["trials"] == 2
     assert report["table"]["oracle force"]["chips"]["squeeze"] is None
+    assert "missed / dropped (slipped)" in (tmp_path / "sim_eval.md").read_text()
     png = (tmp_path / "sim_eval_traces.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

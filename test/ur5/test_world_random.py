@@ -8,8 +8,8 @@ from forceband_driver.objects import OBJECTS
 from forceband_ur5.sim_eval import PlanDriver, make_world, rollout, run_trial
 from forceband_ur5.plans import ScriptedPlan
 from forceband_ur5.world.gripper import GripperCommand
-from forceband_ur5.world.scene import (HOME_POSITION_M, NOMINAL_PLACEMENT, TRACKER_BIAS_SIGMA_M, YAW_TOLERANCE_RAD,
-                                       PickPlaceWorld, TrialConditions)
+from forceband_ur5.world.scene import (HOME_POSITION_M, LET_GO, NOMINAL_PLACEMENT, SLIPPED, TRACKER_BIAS_SIGMA_M,
+                                       YAW_TOLERANCE_RAD, PickPlaceWorld, TrialConditions)
 
 
 def test_layouts_come_from_the_task_distribution_and_the_seed():
@@ -86,10 +86,29 @@ def test_jaws_that_leave_an_object_standing_can_grasp_it_again_but_not_once_it_w
     go(0.0, 0.15)
     assert world.object_z > 0.05, "gripped and lifted"
     go(0.0, 0.15, GripperCommand(85.0, 150.0, 20.0))
-    assert world.dropped and world.released
+    assert world.dropped and world.released and world.release_cause == LET_GO
     go(0.0, 0.25)
     go(0.0, task.GRASP_HEIGHT_M)
     assert not world.engaged, "a dropped object is not picked up again"
+
+
+def test_a_grip_that_eases_in_the_air_lets_the_object_slip_out():
+    world = _descend(0.0, 0.0)
+    obj = world.obj
+    world.gripper.command(GripperCommand(obj.aperture_at(10.0) - 2.0, 150.0, 20.0))
+    for _ in range(200):
+        world.step(0.005)
+    world.tcp.target = np.array([0.45, 0.0, 0.15])
+    for _ in range(300):
+        world.step(0.005)
+    assert world.object_z > 0.05 and world.engaged, "held at 10 N"
+    capacity_n = 2 * world.conditions.mu * 1.0
+    assert capacity_n < obj.mass_kg * 9.81, "1 N cannot carry it"
+    world.gripper.command(GripperCommand(obj.aperture_at(1.0), 150.0, 20.0))
+    for _ in range(400):
+        world.step(0.005)
+    assert world.dropped and world.release_cause == SLIPPED
+    assert world.gripper.aperture_mm < obj.contact_width_mm, "the jaws never opened: it slid off the pads"
 
 
 def test_a_plan_that_ignores_the_layout_fails_where_the_one_that_reads_it_succeeds():

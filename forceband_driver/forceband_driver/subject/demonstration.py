@@ -27,7 +27,7 @@ from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from forceband_driver.objects import OBJECTS as TABLE2_OBJECTS
-from forceband_driver.schema import CAMERA_FPS, FINGERS, HAND_LANDMARKS, SAMPLE_RATE_HZ
+from forceband_driver.schema import CAMERA_FPS, FINGERS, GRIP_FINGERS, HAND_LANDMARKS, SAMPLE_RATE_HZ, grip_force
 from forceband_driver.subject import constants as k
 from forceband_driver.subject.hand import PinchHand
 from forceband_driver.subject.scripts import Episode, _fluctuation, _FORCE_TREMOR_SOS, _FORCE_WOBBLE_SOS, min_jerk
@@ -114,7 +114,7 @@ class Demonstration:
     @property
     def grip_force_n(self) -> np.ndarray:
         """(N,) the true f = mean(thumb, index) at 250 Hz."""
-        return self.signals.force_n[:, [FINGERS.index("thumb"), FINGERS.index("index")]].mean(axis=1)
+        return grip_force(self.signals.force_n)
 
 
 @dataclass
@@ -290,8 +290,7 @@ def simulate_demonstration(user, object_name, seed=0, layout="anatomical", mains
         object_pose[release_index:] = placed
 
     finger_force = np.zeros((n, len(FINGERS)))
-    finger_force[:, FINGERS.index("thumb")] = force
-    finger_force[:, FINGERS.index("index")] = force
+    finger_force[:, [FINGERS.index(finger) for finger in GRIP_FINGERS]] = force[:, None]
     episode = Episode(action=ACTION, gesture=GESTURE, object_name=object_name, object_weight_kg=obj.mass_kg,
                       force_n=finger_force, position_m=wrist_position, acceleration_mps2=wrist_acceleration,
                       euler_rad=euler, roll_acceleration_rads2=np.gradient(np.gradient(roll)) * SAMPLE_RATE_HZ**2,

@@ -27,8 +27,10 @@ Contact and friction model (constants below)
   down the pads with relative acceleration (m*|g + a| - 2*0.8*mu*F)/m. Sliding further than PAD_LENGTH_M
   takes it out of the grasp. On the table the base supports it: it is lifted only if the grip carries it.
   A held object turns with the TCP.
-* An object leaving the grasp above DROP_HEIGHT_M falls freely: that is a DROP. The task has one grasp of a
-  lifted object: once it has been off the table by DROP_HEIGHT_M, letting go places or drops it for good. Jaws
+* An object leaving the grasp above DROP_HEIGHT_M falls freely: that is a DROP, and `release_cause` says how it
+  left: SLIPPED (the grip could not carry it and it slid off the pads) or LET_GO (the jaws opened). The task
+  has one grasp of a lifted object: once it has been off the table by DROP_HEIGHT_M, letting go places or drops
+  it for good. Jaws
   that leave an object that never left the table (they straddled it and moved on without closing, or opened
   on it where it stood) leave it standing where it is, and it can be grasped again, as on a real table.
 * A grip force above the object's crush_force_n marks it CRUSHED.
@@ -55,6 +57,9 @@ MU_RANGE = (0.45, 0.75)
 """Rubber finger pads on plastic, cardboard and foil packaging."""
 JAW_AXIS = 0
 """Column of the TCP rotation along which the jaws close (tool x; top-down at yaw 0 it is the scene's x)."""
+SLIPPED = "slipped"
+LET_GO = "let go"
+"""PickPlaceWorld.release_cause of a lifted object that left the grasp."""
 YAW_TOLERANCE_RAD = np.radians(15.0)
 """The open jaws clear an object turned by a up to the angle where its footprint across the jaws,
 w cos a + d sin a, eats the ~15 mm pre-shape clearance: ~15 deg for the 40-70 mm deep Table-2 objects."""
@@ -119,6 +124,7 @@ class PickPlaceWorld:
         self.missed = False
         self.miss_reason = ""
         self.dropped = False
+        self.release_cause = ""
         self.crushed = False
         self.max_object_z = 0.0
         self._slip_m = 0.0
@@ -209,15 +215,16 @@ class PickPlaceWorld:
             self.object_xy = self.tcp.position[:2].copy()
             self.object_yaw = self.jaw_yaw + self._grip_yaw_offset
         if self._slip_m > PAD_LENGTH_M:
-            self._release()
+            self._release(SLIPPED)
 
-    def _release(self) -> None:
+    def _release(self, cause: str) -> None:
         """The jaws let go (module docstring): a lifted object is released for good, one that never left the
         table stays graspable."""
         self.engaged = False
         if self.object_z == 0.0 and self.max_object_z < DROP_HEIGHT_M:
             return
         self.released = True
+        self.release_cause = cause
         self._fall_start_z = self.object_z
         self._fall_speed = 0.0
 
@@ -233,7 +240,7 @@ class PickPlaceWorld:
             away = np.linalg.norm(self.tcp.position[:2] - self.object_xy) > GRASP_ZONE_M \
                 or self.tcp.position[2] - self.object_z > GRASP_HEIGHT_M + PAD_LENGTH_M
             if self.engaged and force <= 0.0 and (self.object_z > 0.0 or away):
-                self._release()
+                self._release(LET_GO)
         else:
             self.gripper.step(dt, None)
             if self.object_z > 0.0:
