@@ -11,6 +11,7 @@ policy_node:
     force_timeout_s: 0.2        # ... the fingertip grip force
     objects_timeout_s: 0.5      # ... the object poses
     temporal_ensemble_coeff: -1.0   # ACT temporal ensembling weight exp(-m i) over overlapping chunks; < 0 = the newest chunk alone
+    noise_scale: 0.0            # scale of the flow's starting noise: 0 integrates from its centre (one deterministic chunk), 1 samples the learned distribution
     threads: 1                  # torch CPU threads for inference
-    seed: 0                     # flow-matching noise seed
+    seed: 0                     # flow-matching noise seed (no effect at noise_scale 0)
     diagnostics_period_s: 1.0   # status to /diagnostics this often (and on every change)

@@ -18,6 +18,15 @@ from forceband_retarget.rotations import from_r6d, to_r6d
 from forceband_policy.configuration import ACTION_DIM, GRASP, ROTATION_6D
 
 
+NOISE_SCALE = 0.0
+"""Default scale of the flow's starting noise at inference (PolicyRunner.noise_scale): 0, one deterministic
+chunk per observation. Sampled chunks (1) carry the demonstrations' step-to-step spread in f, and closed loop
+the policy reads back the force it asked for, so that spread walks the grip set-point down until the object
+slips. Measured on the reduced Table-2 set (30 demonstrations, table2_small_policy.yaml, 1500 steps, the 40
+layouts of sim-eval --trials 20), noise 1 -> 0: force on EMG2Force's labels 6 -> 18 and 5 -> 11 picked and
+placed (training seeds 0, 1), on true forces 17 -> 26 and 22 -> 26, without the force token 2 -> 7, binary
+8 -> 11, continuous 0 -> 1; the planned f's step-to-step change during the carry 1.25 -> 0.51 N
+(forceband_policy/README.md, "Execution")."""
 SCENE_ROTATION_TOLERANCE_DEG = 2.0
 """How far a scene's T_base_scene rotation may differ from the training episodes' (calibration noise)."""
 
@@ -45,9 +54,13 @@ class PolicyRunner:
     history_steps frames earlier in policy time (ChunkExecutor.past_state; None: no earlier observation yet, the
     current state stands in for it); raises PolicyError for a non-finite or misshapen input
     and never returns a non-finite action. `variant` / `token_layout` refuse a checkpoint that does not fit
-    (CheckpointError). Noise is drawn from a generator seeded with `seed`, so a run is reproducible."""
+    (CheckpointError). Noise is drawn from a generator seeded with `seed`, so a run is reproducible.
 
-    def __init__(self, checkpoint, variant: str = None, token_layout: dict = None, seed: int = 0, device: str = "cpu"):
+    noise_scale multiplies the Gaussian noise the flow starts from: 1 samples the learned chunk distribution, 0
+    integrates deterministically from its centre, between the two narrows the samples toward it."""
+
+    def __init__(self, checkpoint, variant: str = None, token_layout: dict = None, seed: int = 0, device: str = "cpu",
+                 noise_scale: float = NOISE_SCALE):
         import torch
 
         from forceband_policy import checkpoint as checkpoint_io
@@ -62,9 +75,20 @@ class PolicyRunner:
         self.policy = loaded.policy.to(self.device).eval()
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
+        self.noise_scale = noise_scale
         config = loaded.config
         self.image_shape = (config.image_height, config.image_width, 3)
         self.token_shape = (loaded.num_tokens, loaded.token_layout["token_dim"])
+
+    @property
+    def noise_scale(self) -> float:
+        return self._noise_scale
+
+    @noise_scale.setter
+    def noise_scale(self, value: float):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"noise_scale must be a finite number >= 0, got {value}")
+        self._noise_scale = float(value)
 
     @property
     def variant(self) -> str:
@@ -127,7 +151,8 @@ class PolicyRunner:
         state = self._checked("state", state, (ACTION_DIM,)).astype(np.float32)
         past_state = state if past_state is None else \
             self._checked("earlier state", past_state, (ACTION_DIM,)).astype(np.float32)
-        noise = torch.randn((1, self.chunk_size, ACTION_DIM), generator=self.generator, device=self.device)
+        noise = self.noise_scale * torch.randn((1, self.chunk_size, ACTION_DIM), generator=self.generator,
+                                               device=self.device)
         with torch.inference_mode():
             chunk = self.policy.predict(torch.from_numpy(np.ascontiguousarray(image))[None].to(self.device),
                                         torch.from_numpy(tokens)[None].to(self.device),

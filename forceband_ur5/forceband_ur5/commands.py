@@ -1,5 +1,6 @@
 """The robot-side subcommands of the `forceband` CLI (heavy imports stay inside the handlers)."""
 import argparse
+import math
 import pathlib
 import sys
 
@@ -10,9 +11,10 @@ experiment; test_experiment checks they agree)."""
 NODES = ("arm_node", "gripper_node", "tip_force_node", "force_controller_node", "plan_player_node", "sim_scene_node")
 
 
-def policy_rows(specs, temporal_ensemble_coeff: float = None):
+def policy_rows(specs, temporal_ensemble_coeff: float = None, noise_scale: float = None):
     """--policy [LABEL=]CKPT -> sim_eval.Row, the executor the checkpoint's variant names (ValueError if unusable);
-    temporal_ensemble_coeff: how its chunks are executed (None: the newest chunk alone)."""
+    temporal_ensemble_coeff: how its chunks are executed (None: the newest chunk alone); noise_scale: the flow's
+    starting noise (None: forceband_policy.runtime.NOISE_SCALE)."""
     from forceband_ur5.sim_eval import Row
 
     rows = []
@@ -27,7 +29,7 @@ def policy_rows(specs, temporal_ensemble_coeff: float = None):
         except Exception as error:  # the checkpoint loader's own errors say what is wrong with the file
             raise ValueError(f"--policy {spec}: {error}") from None
         rows.append(Row(label or f"{variant} (learned)", variant, checkpoint=path,
-                        temporal_ensemble_coeff=temporal_ensemble_coeff))
+                        temporal_ensemble_coeff=temporal_ensemble_coeff, noise_scale=noise_scale))
     return rows
 
 
@@ -45,7 +47,9 @@ def _sim_eval(args) -> int:
         return 2
     try:
         coefficient = args.temporal_ensemble if args.temporal_ensemble >= 0 else None
-        rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy, coefficient)
+        if args.noise_scale is not None and not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
+            raise ValueError(f"--noise-scale must be a finite number >= 0, got {args.noise_scale}")
+        rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy, coefficient, args.noise_scale)
         if not rows:
             raise ValueError("nothing to evaluate: give --policy CKPT or a --controller other than none")
         with tqdm(total=len(objects) * len(rows) * args.trials, desc="sim-eval", unit="trial",
@@ -281,6 +285,10 @@ def register(subparsers) -> None:
                      help="learned rows: average the chunks that cover each step with ACT's weights exp(-M i), as "
                      "policy_node's temporal_ensemble_coeff does (ACT: 0.01); < 0, the default, executes the newest "
                      "chunk alone")
+    sim.add_argument("--noise-scale", type=float, default=None, metavar="S",
+                     help="learned rows: scale of the Gaussian noise the flow starts from, as policy_node's "
+                     "noise_scale (0, the default, integrates from its centre: one deterministic chunk per "
+                     "observation; 1 samples the learned distribution)")
     sim.add_argument("--objects", nargs="+", default=["all"], help="Table-2 object names, or 'all'")
     sim.add_argument("--trials", type=int, default=10, help="trials per object (default 10, as in Table 2)")
     sim.add_argument("--seed", type=int, default=0)

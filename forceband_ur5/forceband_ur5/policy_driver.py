@@ -46,12 +46,14 @@ def _camera() -> SimCamera:
 
 class PolicyDriver:
     def __init__(self, checkpoint, world, seed: int = 0, video_path=None, duration_s: float = POLICY_TIME_LIMIT_S,
-                 temporal_ensemble_coeff: float = None):
-        """temporal_ensemble_coeff: ChunkExecutor's (None: the newest chunk alone)."""
-        from forceband_policy.runtime import ChunkExecutor
+                 temporal_ensemble_coeff: float = None, noise_scale: float = None):
+        """temporal_ensemble_coeff: ChunkExecutor's (None: the newest chunk alone); noise_scale: PolicyRunner's
+        (None: its default)."""
+        from forceband_policy.runtime import NOISE_SCALE, ChunkExecutor
 
         self.runner = load_runner(checkpoint)
         self.runner.generator.manual_seed(int(seed))
+        self.runner.noise_scale = NOISE_SCALE if noise_scale is None else noise_scale
         self.executor = ChunkExecutor(self.runner, temporal_ensemble_coeff=temporal_ensemble_coeff)
         self.camera = _camera()
         self.runner.check_scene(self.camera.T_base_scene)

@@ -148,6 +148,21 @@ def test_a_checkpoint_of_another_variant_is_refused(ros_graph, tiny_checkpoint):
             Parameter("checkpoint", value=str(tiny_checkpoint)), Parameter("variant", value="binary")])
 
 
+def test_the_noise_scale_reaches_the_runner_and_a_negative_one_is_refused(ros_graph, tiny_checkpoint):
+    from forceband_driver.ros_common import ParameterError
+
+    node = PolicyNode(context=ros_graph.context, parameter_overrides=[
+        Parameter("checkpoint", value=str(tiny_checkpoint)), Parameter("noise_scale", value=0.25)])
+    try:
+        assert node.runner.noise_scale == 0.25
+    finally:
+        node.destroy_node()
+    for bad in (-1.0, float("inf")):
+        with pytest.raises(ParameterError, match="noise_scale must be a finite number >= 0"):
+            PolicyNode(context=ros_graph.context, parameter_overrides=[
+                Parameter("checkpoint", value=str(tiny_checkpoint)), Parameter("noise_scale", value=bad)])
+
+
 def test_a_scene_turned_from_the_training_one_is_refused(ros_graph, tiny_checkpoint, tmp_path):
     """Tokens are read in the scene frame and the state in the base frame: a T_base_scene other than the
     training episodes' would turn every relation the policy learned."""

@@ -125,6 +125,26 @@ def test_runner_takes_the_earlier_state_and_refuses_a_bad_one(trained):
         runner.predict_chunk(image, tokens, state, moved)
 
 
+def test_noise_scale_narrows_the_samples_to_one_deterministic_chunk_at_zero(trained):
+    path, frames = trained
+    observation = _observation(frames)
+
+    def spread(noise_scale):
+        chunks = [PolicyRunner(path, seed=seed, noise_scale=noise_scale).predict_chunk(*observation)
+                  for seed in range(4)]
+        return float(np.std(chunks, axis=0).mean())
+
+    full, half, none = spread(1.0), spread(0.5), spread(0.0)
+    assert full > 0 and half < 0.8 * full and none == 0.0
+    runner = PolicyRunner(path, seed=1)
+    runner.noise_scale = 0.0
+    np.testing.assert_array_equal(runner.predict_chunk(*observation),
+                                  PolicyRunner(path, seed=2, noise_scale=0.0).predict_chunk(*observation))
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="noise_scale must be a finite number >= 0"):
+            PolicyRunner(path, noise_scale=bad)
+
+
 def test_executor_step_asks_the_runner_and_binary_grasp_is_not_interpolated(trained):
     path, frames = trained
     runner = PolicyRunner(path)
