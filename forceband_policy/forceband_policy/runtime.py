@@ -27,6 +27,14 @@ layouts of sim-eval --trials 20), noise 1 -> 0: force on EMG2Force's labels 6 ->
 placed (training seeds 0, 1), on true forces 17 -> 26 and 22 -> 26, without the force token 2 -> 7, binary
 8 -> 11, continuous 0 -> 1; the planned f's step-to-step change during the carry 1.25 -> 0.51 N
 (forceband_policy/README.md, "Execution")."""
+NOISE_SCALE_RULE = "noise_scale must be a finite number >= 0"
+
+
+def valid_noise_scale(value) -> bool:
+    """The one check of a noise scale (PolicyRunner, policy_node's parameter, sim-eval --noise-scale)."""
+    return bool(np.isfinite(value) and value >= 0)
+
+
 SCENE_ROTATION_TOLERANCE_DEG = 2.0
 """How far a scene's T_base_scene rotation may differ from the training episodes' (calibration noise)."""
 
@@ -86,8 +94,8 @@ class PolicyRunner:
 
     @noise_scale.setter
     def noise_scale(self, value: float):
-        if not (np.isfinite(value) and value >= 0):
-            raise ValueError(f"noise_scale must be a finite number >= 0, got {value}")
+        if not valid_noise_scale(value):
+            raise ValueError(f"{NOISE_SCALE_RULE}, got {value}")
         self._noise_scale = float(value)
 
     @property

@@ -1,6 +1,5 @@
 """The robot-side subcommands of the `forceband` CLI (heavy imports stay inside the handlers)."""
 import argparse
-import math
 import pathlib
 import sys
 
@@ -47,8 +46,10 @@ def _sim_eval(args) -> int:
         return 2
     try:
         coefficient = args.temporal_ensemble if args.temporal_ensemble >= 0 else None
-        if args.noise_scale is not None and not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
-            raise ValueError(f"--noise-scale must be a finite number >= 0, got {args.noise_scale}")
+        from forceband_policy.runtime import NOISE_SCALE_RULE, valid_noise_scale
+
+        if args.noise_scale is not None and not valid_noise_scale(args.noise_scale):
+            raise ValueError(f"--noise-scale: {NOISE_SCALE_RULE}, got {args.noise_scale}")
         rows = scripted_rows(controllers, args.plan) + policy_rows(args.policy, coefficient, args.noise_scale)
         if not rows:
             raise ValueError("nothing to evaluate: give --policy CKPT or a --controller other than none")

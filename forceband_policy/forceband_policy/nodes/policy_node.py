@@ -6,8 +6,6 @@ current chunk, receding horizon on policy time (forceband_policy.live). While an
 not finite, or the object is one the policy was not trained on, the last safe action is held (nothing is
 published before the first chunk) and /diagnostics says why.
 """
-import math
-
 import cv2
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -22,7 +20,7 @@ from forceband_driver.schema import (TOPIC_CAMERA, TOPIC_EE_ACTION, TOPIC_FORCE_
 from forceband_msgs.msg import EndEffectorAction, ForceControllerState, GripForce, GripperState, ObjectPoses
 from forceband_policy.live import LivePolicy, Stamped, Timeouts
 from forceband_policy.observation import aperture_from_mm
-from forceband_policy.runtime import NOISE_SCALE
+from forceband_policy.runtime import NOISE_SCALE, NOISE_SCALE_RULE, valid_noise_scale
 
 NODE_NAME = "policy_node"
 POSE_FRAMES = {"": "base", "base": "base", "scene": "scene"}
@@ -75,7 +73,7 @@ class PolicyNode(Node):
                           "ACT temporal ensembling weight exp(-m i); < 0 = the newest chunk alone"),
             ParameterSpec("noise_scale", NOISE_SCALE, "scale of the flow's starting noise: 0 integrates from its "
                           "centre (one deterministic chunk), 1 samples the learned distribution",
-                          lambda v: math.isfinite(v) and v >= 0, "noise_scale must be a finite number >= 0"),
+                          valid_noise_scale, NOISE_SCALE_RULE),
             ParameterSpec("threads", 1, "torch CPU threads for inference", lambda v: v >= 1, "threads must be >= 1"),
             ParameterSpec("seed", 0, "seed of the flow-matching noise (no effect at noise_scale 0)"),
             ParameterSpec("diagnostics_period_s", 1.0, "how often the status goes to /diagnostics", non_negative,
